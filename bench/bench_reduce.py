@@ -2,7 +2,11 @@
 
 Run: ``OPENBLAS_NUM_THREADS=1 PYTHONPATH=. /work/venv/bin/python bench/bench_reduce.py``
 (options: ``--orders``, ``--modes``, ``--pymor auto|full|coarse|off``, ``--pymor-refine``,
-``--pymor-budget``; ``--help``).
+``--pymor-budget``, ``--prereduce on|off``; ``--help``).
+
+With ``--prereduce on`` (default) IRKA and BT run on the pre-reduced model of
+``reduction/prereduce.py`` (its own H2 error is printed) and their bases are lifted to the full
+model; every error is against the full impulse response.
 
 Prints the size of the model, the full-order H2 norm (time, steps), IRKA at r = 6, the
 Table I analogue for IRKA (backward-Euler design against the backward-Euler full model; and
@@ -40,10 +44,12 @@ from softtrack_cli.fem.build import assemble_structure, model_from_structure
 from softtrack_cli.fem.modal import rayleigh_for_modes
 from softtrack_cli.mesh.trunk import TrunkParams, trunk_mesh
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
-from softtrack_cli.reduction.bt import bt_reducer
-from softtrack_cli.reduction.irka import irka, lowest_modes
+from softtrack_cli.model.discretisation_gap import be_zoh_distance
+from softtrack_cli.reduction.bt import balanced_bases, bt_reducer, gramian_factors
+from softtrack_cli.reduction.irka import irka
 from softtrack_cli.reduction.norms import h2_errors, impulse_response
 from softtrack_cli.reduction.order import select_order
+from softtrack_cli.reduction.prereduce import lift_irka, prereduce
 from softtrack_cli.reduction.projection import make_reduced_model
 
 MEASURED = ["tip.x", "tip.y", "tip.z", "cable1", "cable2", "cable3", "cable4"]
@@ -111,41 +117,6 @@ def trunk_system(h: float = 0.04, params: TrunkParams | None = None) -> tuple[Di
     return system, time.perf_counter() - t0
 
 
-def modal_discretisations(system: DiscreteSystem, n_modes: int, which: str = "all"):
-    """Backward-Euler and ZOH discretisations of the n lowest modes (block diagonal, 2n states).
-
-    Mode j (``ΦᵀMΦ = I``, ``ΦᵀDΦ`` diagonal for Rayleigh damping): ``η̈ + 2ζωη̇ + ω²η = φᵀHᵀu``,
-    ``y = Cφ η``; continuous ``a = [[−2ζω, −ω²], [1, 0]]`` on ``(η̇, η)``. Backward Euler as the
-    descriptor model: ``A = (I − ha)⁻¹``, ``B = h(I − ha)⁻¹b``; ZOH: ``expm``.
-    """
-    model = system.model
-    h = model.h
-    omega, Phi = lowest_modes(system, n_modes)
-    d = np.einsum("ij,ij->j", Phi, model.D @ Phi)
-    bq = np.asarray(model.H @ Phi).T  # (k, m)
-    cq = np.asarray(model.output_rows(which) @ Phi)  # (p, k)
-    blocks_be, blocks_zoh, Bs_be, Bs_zoh = [], [], [], []
-    for j in range(len(omega)):
-        a = np.array([[-d[j], -omega[j] ** 2], [1.0, 0.0]])
-        b = np.array([[1.0], [0.0]]) @ bq[j : j + 1]
-        inv = np.linalg.inv(np.eye(2) - h * a)
-        blocks_be.append(inv)
-        Bs_be.append(h * inv @ b)
-        aug = np.zeros((2 + b.shape[1],) * 2)
-        aug[:2, :2], aug[:2, 2:] = a, b
-        Phi_d = sla.expm(h * aug)
-        blocks_zoh.append(Phi_d[:2, :2])
-        Bs_zoh.append(Phi_d[:2, 2:])
-    C = np.zeros((cq.shape[0], 2 * len(omega)))
-    C[:, 1::2] = cq
-    return (sla.block_diag(*blocks_be), np.vstack(Bs_be), C), (sla.block_diag(*blocks_zoh), np.vstack(Bs_zoh), C)
-
-
-def h2_dense(A, B, C) -> float:
-    P = sla.solve_discrete_lyapunov(A, B @ B.T)
-    return float(np.sqrt(np.trace(C @ P @ C.T)))
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--orders", type=int, nargs="*", default=[2, 4, 6, 8, 10, 16, 26])
@@ -160,6 +131,9 @@ def main() -> None:
     parser.add_argument("--pymor-budget", type=float, default=600.0,
                         help="wall-time budget (s) of pyMOR on the default trunk")
     parser.add_argument("--skip-criterion", action="store_true", help="skip the order criterion")
+    parser.add_argument("--prereduce", choices=["on", "off"], default="on",
+                        help="IRKA and BT on the mass-POD pre-reduction of the impulse response (default) "
+                             "or on the full model")
     args = parser.parse_args()
 
     system, t_build = trunk_system()
@@ -168,12 +142,21 @@ def main() -> None:
           f"{model.output_rows('all').shape[0]} (measured + tracked, deduplicated); build {t_build:.1f} s")
 
     t0 = time.perf_counter()
-    full = impulse_response(system)
+    snapshots = [] if args.prereduce == "on" else None
+    full = impulse_response(system, snapshots=snapshots)
     print(f"full H2 norm: {full.h2_norm:.6g} in {full.steps} steps ({time.perf_counter() - t0:.2f} s), "
           f"converged {full.converged}")
+    pre = None
+    if snapshots is not None:
+        t0 = time.perf_counter()
+        pre = prereduce(system, full, snapshots)
+        print(f"pre-reduction (mass POD of the impulse response): {pre.k} of {pre.n_snapshots} directions, "
+              f"{2 * pre.k} states, its own relative H2 error {pre.h2_error.relative:.2e} "
+              f"({time.perf_counter() - t0:.2f} s); IRKA and BT below run on it, errors against the full model")
+    args.irka = irka_runner(system, full, args, pre)
 
     t0 = time.perf_counter()
-    res6 = irka(system, 6, full=full, tol=args.irka_tol, max_iter=args.irka_max_iter)
+    res6 = args.irka(6)
     print(f"IRKA r = 6: {time.perf_counter() - t0:.1f} s, {res6.iterations} iterations ({res6.stop_reason}), "
           f"best at {res6.best_iteration}, relative H2 error {100 * res6.h2_error:.3f} %")
 
@@ -185,7 +168,7 @@ def main() -> None:
     for r in args.orders:
         t0, c0 = time.perf_counter(), time.process_time()
         try:
-            res = cache.get(r) or irka(system, r, full=full, tol=args.irka_tol, max_iter=args.irka_max_iter)
+            res = cache.get(r) or args.irka(r)
         except NumericalError as exc:
             rows[r] = dict(failed=str(exc), dt=time.perf_counter() - t0)
             irka_clock.wall += time.perf_counter() - t0
@@ -199,7 +182,7 @@ def main() -> None:
         (e_zoh,) = h2_errors(system, [zoh], full)
         rows[r] = dict(res=res, zoh=e_zoh.relative, dt=dt)
 
-    bt = bt_reducer(system, design="backward-euler", coordinates="as-is")
+    bt = bt_reducer(system, design="backward-euler", coordinates="as-is") if pre is None else prereduced_bt(system, pre)
     bt_models, bt_times = {}, {}
     with Clock() as bt_clock:
         for r in args.orders:
@@ -242,12 +225,32 @@ def main() -> None:
         pymor_section(system, full, args, cache, bt_models, bt_err)
 
 
+def irka_runner(system, full, args, pre):
+    """``r ↦ IrkaResult`` on the full model, or on the pre-reduced one with lifted bases."""
+    if pre is None:
+        return lambda r: irka(system, r, full=full, tol=args.irka_tol, max_iter=args.irka_max_iter)
+    return lambda r: lift_irka(pre, irka(pre.system, r, full=full, tol=args.irka_tol, max_iter=args.irka_max_iter))
+
+
+def prereduced_bt(system, pre):
+    """``r ↦`` backward-Euler BT model: exact (dense) Gramians of the pre-reduced model, lifted."""
+    factors = gramian_factors(pre.system, gramians="dense")
+
+    def reduce(r):
+        bases = balanced_bases(pre.system, r, factors=factors)
+        V, W = pre.lift(bases.V, bases.W)
+        return make_reduced_model(system, V, W, "bt", design="backward-euler", coordinates="as-is",
+                                  info=dict(bases.info))
+
+    return reduce
+
+
 def order_criterion(system, full, args, cache) -> None:
     """The order criterion of ``reduction/order.py`` over ``args.orders`` (IRKA reducer)."""
     t0 = time.perf_counter()
 
     def reducer(r):
-        res = cache.get(r) or irka(system, r, full=full, tol=args.irka_tol, max_iter=args.irka_max_iter)
+        res = cache.get(r) or args.irka(r)
         cache[r] = res
         return make_reduced_model(system, res.V, res.W, "irka", design="backward-euler", coordinates="as-is")
 
@@ -261,20 +264,17 @@ def order_criterion(system, full, args, cache) -> None:
 
 
 def modal_distance(system, full, modes) -> None:
-    """H2 distance between the BE and ZOH discretisations of the n lowest modes."""
+    """H2 distance between the BE and ZOH discretisations of the n lowest modes
+    (``softtrack_cli.model.discretisation_gap``)."""
     if not modes:
         return
     print("\nH2 distance between backward-Euler and ZOH discretisations of the full model (modal)")
     for k in modes:
         t0 = time.perf_counter()
-        be, zoh = modal_discretisations(system, k)
-        n_be = h2_dense(*be)
-        n_zoh = h2_dense(*zoh)
-        A_e = sla.block_diag(be[0], zoh[0])
-        dist = h2_dense(A_e, np.vstack([be[1], zoh[1]]), np.hstack([be[2], -zoh[2]]))
-        print(f"  {k:>4} modes: ‖G_BE‖ = {n_be:.6g} (full {full.h2_norm:.6g}), ‖G_ZOH‖ = {n_zoh:.6g}, "
-              f"‖G_BE − G_ZOH‖ / ‖G_BE‖ = {100 * dist / n_be:.3f} % ({time.perf_counter() - t0:.1f} s)")
-
+        gap = be_zoh_distance(system, k)
+        print(f"  {k:>4} modes: ‖G_BE‖ = {gap.h2_backward_euler:.6g} (full {full.h2_norm:.6g}), "
+              f"‖G_ZOH‖ = {gap.h2_zoh:.6g}, ‖G_BE − G_ZOH‖ / ‖G_BE‖ = "
+              f"{100 * gap.relative_to_backward_euler:.3f} % ({time.perf_counter() - t0:.1f} s)")
 
 
 # ---------------------------------------------------------------------------------------
@@ -368,6 +368,7 @@ def compare_on(system, full, orders, args, irka_cache=None, bt_models=None, bt_e
     """Our BT and IRKA and pyMOR's BT at the same orders, all errors by ``h2_errors``."""
     irka_cache = {} if irka_cache is None else irka_cache
     if bt_models is None:
+        # the coarse models of the side-by-side run are small: our BT on the full model
         bt = bt_reducer(system, design="backward-euler", coordinates="as-is")
         bt_models = {}
         with Clock() as c_bt:

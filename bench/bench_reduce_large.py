@@ -2,9 +2,21 @@
 
 Run: ``OPENBLAS_NUM_THREADS=1 PYTHONPATH=. /work/venv/bin/python bench/bench_reduce_large.py``
 (options: ``--refine`` (default 4.4: about 99k nodes, 590k states), ``--order``,
-``--budget`` (s, wall), ``--max-memory`` (GB), ``--irka-max-iter``, ``--shifted-lu``; ``--help``).
+``--budget`` (s, wall), ``--max-memory`` (GB), ``--irka-max-iter``, ``--prereduce``,
+``--shifted-lu``; ``--help``).
 
 Target: IRKA at r = 6 with the full-order H2 norm in under 5 minutes.
+
+Default (``--prereduce on``): the two-step scheme of ``reduction/prereduce.py``. The impulse
+response that gives the full H2 norm also keeps its displacement snapshots; their mass-POD
+basis ``Φ`` pre-reduces the model (Galerkin, second-order structure kept), IRKA runs on the
+small model with the H2 errors taken against the *full* impulse response, and the bases are
+lifted (``V = V_0V_1``, ``W = W_0W_1``) to build the design model (ZOH, balanced) from the full
+model. Printed per phase: wall time, peak RSS, and at the end the relative H2 error of the
+final (backward-Euler projected) model against the full model and the pre-reduction's own.
+
+``--prereduce off`` runs IRKA on the full model (one complex sparse LU per shift), as
+described next; at 590k states its first shifted factorisation exceeded 14 GB.
 
 The work runs in a child process that the parent ends after ``--budget`` seconds of wall
 time (a sparse factorisation cannot be interrupted from Python), with an address-space
@@ -65,10 +77,7 @@ def worker(args: argparse.Namespace) -> None:
     import numpy as np
 
     import softtrack_cli.model.descriptor as descriptor
-    from softtrack_cli.fem.build import assemble_structure, model_from_structure
-    from softtrack_cli.fem.modal import natural_frequencies, rayleigh_for_modes
-    from softtrack_cli.mesh.trunk import TrunkParams, trunk_mesh
-    from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
+    from softtrack_cli.fem.modal import natural_frequencies
     from softtrack_cli.errors import NumericalError
     from softtrack_cli.model.linsolve import HAVE_CHOLMOD
     from softtrack_cli.reduction.irka import irka, modal_basis
@@ -76,10 +85,12 @@ def worker(args: argparse.Namespace) -> None:
     from softtrack_cli.reduction.projection import project_backward_euler, reduced_outputs
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from bench_reduce import MEASURED, TRACKED
 
     t0 = time.perf_counter()
     say(t0, f"CHOLMOD available: {HAVE_CHOLMOD}; OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
+    if args.prereduce == "on":
+        prereduced_run(args, t0)
+        return
 
     # instrumentation only: time every shifted factorisation (descriptor.py is not changed)
     fact_times: list[float] = []
@@ -95,24 +106,8 @@ def worker(args: argparse.Namespace) -> None:
 
     descriptor._factorize_shifted = timed_factorize
 
-    params = TrunkParams().refined(args.refine)
-    a = time.perf_counter()
-    mesh = trunk_mesh(params)
-    say(t0, f"mesh: {len(mesh.nodes)} nodes, {len(mesh.tets)} tets ({time.perf_counter() - a:.1f} s)")
-    a = time.perf_counter()
-    st = assemble_structure(mesh, young_modulus=450e3, poisson_ratio=0.45, density=1070.0)
-    say(t0, f"assemble K, M: n = {st.K.shape[0]} DOFs, nnz(K) = {st.K.nnz} ({time.perf_counter() - a:.1f} s)")
-    a = time.perf_counter()
-    a_m, a_k, _ = rayleigh_for_modes(st.K, st.M, 0.07)
-    mech = model_from_structure(st, mesh, rayleigh_mass=a_m, rayleigh_stiffness=a_k, measured=MEASURED,
-                                tracked=TRACKED, pretension=0.1, tension_min=0.0, tension_max=1.5)
-    say(t0, f"Rayleigh damping (CHOLMOD shift-invert) and H, C: aM = {a_m:.3g}, aK = {a_k:.3g} "
-            f"({time.perf_counter() - a:.1f} s)")
-    a = time.perf_counter()
-    model = DescriptorModel.from_mechanical(mech, 0.04)
-    system = DiscreteSystem(model)
-    t_S = time.perf_counter() - a
-    say(t0, f"descriptor model, {model.nx} states; S factorised ({system._S_factor.backend}): {t_S:.1f} s")
+    system, t_S = build_system(args, t0)
+    model = system.model
     if args.shifted_lu == "cholmod-ordering":
         original = cholmod_ordered_lu(model.S(), t0)
     t_build = time.perf_counter() - t0
@@ -171,6 +166,94 @@ def worker(args: argparse.Namespace) -> None:
             f"mean {np.mean(fact_times):.1f} s")
 
 
+def build_system(args: argparse.Namespace, t0: float):
+    """Mesh, assemble, damping, outputs and the factorised descriptor model (timed)."""
+    from softtrack_cli.fem.build import assemble_structure, model_from_structure
+    from softtrack_cli.fem.modal import rayleigh_for_modes
+    from softtrack_cli.mesh.trunk import TrunkParams, trunk_mesh
+    from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
+
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from bench_reduce import MEASURED, TRACKED
+
+    params = TrunkParams().refined(args.refine)
+    a = time.perf_counter()
+    mesh = trunk_mesh(params)
+    say(t0, f"mesh: {len(mesh.nodes)} nodes, {len(mesh.tets)} tets ({time.perf_counter() - a:.1f} s)")
+    a = time.perf_counter()
+    st = assemble_structure(mesh, young_modulus=450e3, poisson_ratio=0.45, density=1070.0)
+    say(t0, f"assemble K, M: n = {st.K.shape[0]} DOFs, nnz(K) = {st.K.nnz} ({time.perf_counter() - a:.1f} s)")
+    a = time.perf_counter()
+    a_m, a_k, _ = rayleigh_for_modes(st.K, st.M, 0.07)
+    mech = model_from_structure(st, mesh, rayleigh_mass=a_m, rayleigh_stiffness=a_k, measured=MEASURED,
+                                tracked=TRACKED, pretension=0.1, tension_min=0.0, tension_max=1.5)
+    del st, mesh
+    say(t0, f"Rayleigh damping (CHOLMOD shift-invert) and H, C: aM = {a_m:.3g}, aK = {a_k:.3g} "
+            f"({time.perf_counter() - a:.1f} s)")
+    a = time.perf_counter()
+    model = DescriptorModel.from_mechanical(mech, 0.04)
+    system = DiscreteSystem(model)
+    t_S = time.perf_counter() - a
+    say(t0, f"descriptor model, {model.nx} states; S factorised ({system._S_factor.backend}): {t_S:.1f} s")
+    return system, t_S
+
+
+def prereduced_run(args: argparse.Namespace, t0: float) -> None:
+    """The default: full H2 norm with snapshots, pre-reduction, IRKA on the small model, lift."""
+    import numpy as np
+
+    from softtrack_cli.reduction.irka import irka
+    from softtrack_cli.reduction.norms import h2_errors, impulse_response
+    from softtrack_cli.reduction.prereduce import lift_irka, prereduce
+    from softtrack_cli.reduction.projection import make_reduced_model, reduced_outputs
+
+    system, t_S = build_system(args, t0)
+    t_build = time.perf_counter() - t0
+
+    a = time.perf_counter()
+    snapshots: list = []
+    full = impulse_response(system, "all", snapshots=snapshots)
+    t_h2 = time.perf_counter() - a
+    say(t0, f"full H2 norm {full.h2_norm:.6g}: {full.steps} steps, {t_h2:.1f} s wall "
+            f"({1e3 * t_h2 / full.steps:.0f} ms per step), converged {full.converged}; kept "
+            f"{sum(b.shape[1] for b in snapshots)} displacement snapshots")
+
+    a = time.perf_counter()
+    pre = prereduce(system, full, snapshots, rtol=args.prereduce_rtol)
+    del snapshots
+    t_pre = time.perf_counter() - a
+    say(t0, f"pre-reduction: mass-POD basis {pre.k} of {pre.n_snapshots} directions ({2 * pre.k} states), "
+            f"dropped snapshot energy {pre.dropped_energy:.1e}, ΦᵀMΦ − I {pre.orthonormality_error:.1e}, "
+            f"its own relative H2 error {pre.h2_error.relative:.3e} ({t_pre:.1f} s)")
+
+    r = args.order
+    a = time.perf_counter()
+    res = irka(pre.system, r, full=full, max_iter=args.irka_max_iter)
+    t_irka = time.perf_counter() - a
+    say(t0, f"IRKA r = {r} on the pre-reduced model: {t_irka:.2f} s, {res.iterations} iterations "
+            f"({res.stop_reason}), best at {res.best_iteration}, H2 error vs the full model "
+            f"{100 * res.h2_error:.4f} %")
+
+    a = time.perf_counter()
+    lifted = lift_irka(pre, res)
+    be = make_reduced_model(system, lifted.V, lifted.W, "irka", design="backward-euler", coordinates="as-is")
+    design = make_reduced_model(system, lifted.V, lifted.W, "irka", design="zoh", coordinates="balanced")
+    # like with like: the backward-Euler projection against the backward-Euler full model
+    err_be = h2_errors(system, [be], full=full, which="all")[0]
+    t_lift = time.perf_counter() - a
+    say(t0, f"lifted bases, design model (ZOH, balanced) from the full model: {t_lift:.1f} s; "
+            f"max |A_r(full projection) − A_r(small)| {np.max(np.abs(be.A - res.A)):.1e}")
+    C_all = reduced_outputs(system.model, lifted.V, "all")
+    say(t0, f"FINAL relative H2 error vs the full model (backward-Euler projection, r = {r}): "
+            f"{100 * err_be.relative:.4f} % (three-term check {100 * err_be.three_term_relative:.4f} %); "
+            f"pre-reduction's own {pre.h2_error.relative:.2e}; design model spectral radius "
+            f"{design.info['spectral_radius']:.4f}, ‖C V‖ {np.linalg.norm(C_all):.3g}")
+    say(t0, f"SUMMARY states {system.nx}; build {t_build:.1f} s (S factorisation {t_S:.1f} s); full H2 "
+            f"{t_h2:.1f} s; pre-reduction {t_pre:.1f} s; IRKA {t_irka:.2f} s; lift + design {t_lift:.1f} s; "
+            f"full H2 + pre-reduction + IRKA + lift {t_h2 + t_pre + t_irka + t_lift:.1f} s (target 300 s); "
+            f"H2 error {100 * err_be.relative:.4f} %")
+
+
 def cholmod_ordered_lu(S, t0: float):
     """The proposed ``_factorize_shifted``: SuperLU of ``P Z Pᵀ`` in symmetric mode, with
     ``P`` CHOLMOD's fill-reducing permutation of ``S`` (``Z(σ)`` has the pattern of ``S``)."""
@@ -217,7 +300,11 @@ def main() -> None:
     parser.add_argument("--budget", type=float, default=900.0, help="wall-time limit of the run, s")
     parser.add_argument("--max-memory", type=float, default=14.0, help="address-space limit of the run, GB")
     parser.add_argument("--shifted-lu", choices=["library", "cholmod-ordering"], default="library",
-                        help="shifted factorisations as descriptor.py does them, or the proposed variant")
+                        help="with --prereduce off: shifted factorisations as descriptor.py does them, or "
+                             "the proposed variant")
+    parser.add_argument("--prereduce", choices=["on", "off"], default="on",
+                        help="two-step scheme (default) or IRKA on the full model")
+    parser.add_argument("--prereduce-rtol", type=float, default=1e-12, help="POD singular-value cut")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -227,7 +314,8 @@ def main() -> None:
         return
 
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--refine", str(args.refine), "--order",
-           str(args.order), "--irka-max-iter", str(args.irka_max_iter), "--max-memory", str(args.max_memory), "--shifted-lu", args.shifted_lu]
+           str(args.order), "--irka-max-iter", str(args.irka_max_iter), "--max-memory", str(args.max_memory), "--shifted-lu", args.shifted_lu,
+           "--prereduce", args.prereduce, "--prereduce-rtol", str(args.prereduce_rtol)]
     t0 = time.perf_counter()
     child = subprocess.Popen(cmd)
     status = None

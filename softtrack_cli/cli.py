@@ -7,9 +7,12 @@ one place, :func:`main`:
 ====  ==============================================================
 0     success (or the artifact was already up to date)
 1     a verdict that fails (``certify``: not certified), or an internal error
-2     bad input: config, mesh, matrix file, missing/stale/wrong artifact, usage
+2     bad input: config, mesh, matrix file, missing/stale/wrong artifact, usage,
+      a missing or unreadable committed file of ``run --check DIR``
 3     no design or proof: undetectable, infeasible, unstable, or a numerical failure
       (an inaccurate solver status, a failed re-check, a broken factorisation)
+4     ``run --check DIR``: the regenerated gains or certificate drifted from DIR's
+      beyond the config's ``check`` tolerances (the loop is still certified)
 ====  ==============================================================
 
 Set ``SOFTTRACK_DEBUG=1`` to see a traceback for internal errors.
@@ -100,14 +103,28 @@ def run_command(
     quiet: bool = QuietOpt,
     verbose: bool = VerboseOpt,
     from_stage: Optional[str] = typer.Option(None, "--from", help="first stage to run (default: mesh)"),
-    until_stage: Optional[str] = typer.Option(None, "--until", help="last stage to run (default: simulate)"),
+    until_stage: Optional[str] = typer.Option(None, "--until", help="last stage to run (default: certify)"),
+    check_dir: Optional[Path] = typer.Option(
+        None, "--check", metavar="DIR",
+        help="then compare gains.yaml and certificate.yaml with DIR's, within the config's check "
+        "tolerances (exit 4 on drift, 1 if not certified; docs/ci.md)",
+    ),
+    update: bool = typer.Option(False, "--update", help="with --check: accept the regenerated files into DIR"),
 ) -> None:
     """Run the stages in order, skipping those whose artifacts are up to date (by hash)."""
-    from .pipeline import run_pipeline
+    from .errors import ConfigError
+    from .pipeline import check_pipeline, run_pipeline
     from .ui import Reporter
 
-    run_pipeline(config, out_dir=out, force=force, reporter=Reporter(quiet=quiet, verbose=verbose),
-                 first=from_stage, last=until_stage)
+    reporter = Reporter(quiet=quiet, verbose=verbose)
+    if check_dir is None:
+        if update:
+            raise ConfigError("--update needs --check DIR (the folder of the committed gains and certificate)")
+        run_pipeline(config, out_dir=out, force=force, reporter=reporter, first=from_stage, last=until_stage)
+        return
+    if until_stage is not None:
+        raise ConfigError("--check regenerates the gains and the certificate: it runs every stage; drop --until")
+    check_pipeline(config, check_dir, out_dir=out, force=force, reporter=reporter, update=update, first=from_stage)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -335,6 +335,21 @@ class ReduceSection(_Section):
     pod_seed: int = Field(0, ge=0, description="POD: seed of the snapshot inputs")
     hinf_points: int = Field(60, ge=10, le=5000, description="frequency points of the H∞ sweep")
     bode_points: int = Field(40, ge=5, le=2000, description="frequency points of the singular-value plot")
+    prereduce: Literal["auto", "on", "off"] = Field(
+        "auto",
+        description="reduce on the mass-POD basis of the impulse response first (auto: from 100k states, "
+        "or when its own relative H2 error is ≤ 1e-9)",
+    )
+    prereduce_rtol: float = Field(
+        1e-12, ge=1e-16, le=1e-3, description="pre-reduction: POD singular values below this × the largest are dropped"
+    )
+    prereduce_max_basis: int = Field(600, ge=2, le=5000, description="pre-reduction: largest basis (n × k floats)")
+
+    @field_validator("prereduce", mode="before")
+    @classmethod
+    def _prereduce_yaml_bool(cls, value: Any) -> Any:
+        # YAML 1.1 reads unquoted on/off as booleans
+        return {True: "on", False: "off"}.get(value, value) if isinstance(value, bool) else value
 
     @model_validator(mode="after")
     def _orders(self) -> "ReduceSection":
@@ -401,7 +416,7 @@ class BoundSection(_Section):
 # synth-observer, synth-controller
 # --------------------------------------------------------------------------------------
 
-LMISolver = Literal["clarabel", "scs", "cvxopt"]
+LMISolver = Literal["auto", "clarabel", "scs", "cvxopt"]
 
 
 class ObserverSection(_Section):
@@ -416,7 +431,7 @@ class ObserverSection(_Section):
     gain_tie_break: float = Field(1e-2, ge=0, description="weight on ‖K̃_o‖ that picks a moderate gain among the optima")
     dc_gain_rcond_tol: float = Field(1e-4, gt=0, lt=1, description="detectability: smallest/largest DC-gain singular value")
     margin: float = Field(1e-6, gt=0, lt=1, description="strict LMI margin δ (≺ −δ I)")
-    solver: LMISolver = Field("clarabel", description="SDP solver through cvxpy")
+    solver: LMISolver = Field("auto", description="SDP solver through cvxpy; 'auto' picks by LMI size (sdp.pick_solver)")
 
     @field_validator("decay_rate")
     @classmethod
@@ -452,8 +467,12 @@ class ControllerSection(_Section):
         "full", description="full X_t (33'), or the paper's literal block-diagonal (33), infeasible with integral action"
     )
     feedforward: bool = Field(False, description="u_ff = N s* with B_r N = B_r* (beyond the paper)")
+    condition_bound: float = Field(
+        1e4, gt=1, le=1e8,
+        description="x̄ of t I ⪯ X_t ⪯ x̄ t I: the optimum of (33') is not attained without it and sits on it (lmi/controller.py)",
+    )
     margin: float = Field(1e-6, gt=0, lt=1, description="strict LMI margin")
-    solver: LMISolver = Field("clarabel", description="SDP solver through cvxpy")
+    solver: LMISolver = Field("auto", description="SDP solver through cvxpy; 'auto' picks by LMI size (sdp.pick_solver)")
 
 
 # --------------------------------------------------------------------------------------
@@ -547,6 +566,34 @@ class SimulateSection(_Section):
 
 
 # --------------------------------------------------------------------------------------
+# check (softtrack run --check DIR)
+# --------------------------------------------------------------------------------------
+
+
+class CheckSection(_Section):
+    """``softtrack run --check DIR``: how far regenerated gains and certificate may drift
+    from the committed ones (docs/ci.md). A matrix's relative change is
+    ‖new − old‖_F / ‖old‖_F; a scalar's |new − old| / |old|. Verdicts, booleans, integers
+    and names must match exactly. Not part of any stage's provenance."""
+
+    gains_rtol: float = Field(
+        1e-6, gt=0, lt=1,
+        description="gain matrices (K_o, L, L*, L_i, N), reference model, γ_o: a rerun in one environment "
+        "is bit-identical, and the SDP solvers stop at gaps of about 1e-8; 1e-6 leaves room for solver-level "
+        "noise and still sees any model change (see docs/ci.md on BLAS threads)",
+    )
+    iss_rtol: float = Field(
+        1e-3, gt=0, lt=1,
+        description="ISS coefficients α, γ, ω, radii, workspace percentages, η, c and the output errors "
+        "of the certificate: α is bisected to certify.alpha_tol (default 1e-3), and γ, ω, radii follow α",
+    )
+    spectral_radius_rtol: float = Field(
+        1e-6, gt=0, lt=1,
+        description="full-order closed-loop spectral radii: ARPACK converges them to certify.arpack_tol (1e-8)",
+    )
+
+
+# --------------------------------------------------------------------------------------
 # the whole file
 # --------------------------------------------------------------------------------------
 
@@ -568,6 +615,7 @@ class PipelineConfig(_Section):
     controller: ControllerSection = ControllerSection()
     certify: CertifySection = CertifySection()
     simulate: SimulateSection = SimulateSection()
+    check: CheckSection = CheckSection()
 
     def section(self, *names: str) -> dict[str, Any]:
         """The named sections as plain JSON-able dicts (what provenance hashes)."""

@@ -1,8 +1,11 @@
 """``softtrack run``: every stage in order, each skipped when its artifact is up to date.
 
 Up to date means: the same config sections, input files and upstream artifacts, by content
-hash (not by file times). ``certify`` runs before ``simulate`` here; a failed certificate
-stops the run after ``simulate`` has run too, so a user always gets the plots.
+hash (not by file times). ``simulate`` runs before ``certify`` here, so a failed
+certificate stops the run with the plots already made.
+
+``softtrack run CONFIG --check DIR`` (:func:`check_pipeline`) then compares the regenerated
+gains and certificate with committed ones (:mod:`softtrack_cli.check`, docs/ci.md).
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .artifacts import artifact_path
-from .errors import ConfigError
+from .errors import ConfigError, InputError
 from .stages import STAGES, StageFailed, run_stage
 
 ORDER = ("mesh", "assemble", "reduce", "bound", "synth-observer", "synth-controller", "simulate", "certify")
@@ -55,6 +58,118 @@ def run_pipeline(config: Path, *, out_dir: Path | None, force: bool, reporter: A
     if deferred is not None:
         raise deferred
     return written
+
+
+def check_pipeline(config: Path, check_dir: Path, *, out_dir: Path | None, force: bool, reporter: Any,
+                   update: bool = False, first: str | None = None) -> Any:
+    """``softtrack run --check DIR``: regenerate, then compare with the committed files.
+
+    Runs every stage (from ``first``) as :func:`run_pipeline` does, then compares the
+    regenerated ``gains.yaml`` and ``certificate.yaml`` with ``check_dir``'s within the
+    config's ``check`` tolerances (:mod:`softtrack_cli.check`) and prints the comparison.
+    With ``update`` the regenerated files replace the committed ones (a certified design
+    only), after the comparison is shown.
+
+    Returns
+    -------
+    CheckResult or None
+        The comparison (None when ``update`` created ``check_dir``'s files for the first time).
+
+    Raises
+    ------
+    InputError
+        ``check_dir`` or a committed file is missing or unreadable (found before any stage
+        runs; with ``update`` a broken committed file is replaced instead).
+    StageFailed
+        The regenerated loop is not certified for the robot (exit 1), after the comparison;
+        with ``update``, nothing is written then.
+    CheckDrift
+        An entry changed beyond tolerance (exit 4).
+    SofttrackError
+        Any stage's own failure (config, input, design, numerics), as for ``run``.
+    """
+    from . import check
+    from .config import load_config
+    from .stages import out_dir_for
+
+    cfg, _ = load_config(Path(config))
+    committed = Path(check_dir)
+    have_committed = all((committed / name).is_file() for name in check.CHECKED_FILES)
+    if not update:
+        check.load_committed(committed)  # fail in a second, not after the whole pipeline
+    out = out_dir_for(cfg, Path(config), out_dir)
+    failed = None
+    try:
+        run_pipeline(config, out_dir=out, force=force, reporter=reporter, first=first)
+    except StageFailed as exc:
+        failed = exc
+    result = None
+    if have_committed and update:
+        try:
+            result = check.compare_dirs(committed, out, cfg.check)
+        except InputError as exc:  # a broken committed file is what --update repairs
+            reporter.warn(f"{exc}; --update replaces it")
+    elif not update:
+        result = check.compare_dirs(committed, out, cfg.check)
+    if result is not None:
+        check_tables(result, reporter)
+        verdict = "all within tolerance" if result.passed else f"{len(result.failures)} FAILED"
+        reporter.info(f"check: {len(result.entries)} entries compared, {verdict}")
+    else:
+        check.load_regenerated(out)  # the files to accept must belong to their artifacts
+    if update:
+        if failed is not None:
+            raise StageFailed(f"{failed}; --update refused: {committed} keeps the committed files")
+        written = check.accept(out, committed)
+        reporter.info(f"check: accepted the regenerated files: {', '.join(str(p) for p in written)}; commit them")
+        return result
+    if failed is not None:
+        drift = "" if result.passed else f"; also drifted: {result.describe_failures()}"
+        raise StageFailed(f"{failed}{drift}")
+    if not result.passed:
+        raise check.CheckDrift(
+            f"check: {len(result.failures)} of {len(result.entries)} entries differ from {committed} beyond "
+            f"tolerance: {result.describe_failures()}\n"
+            f"  if the change is intended, accept it: softtrack run {config}"
+            f"{'' if out_dir is None else f' --out {out}'} --check {committed} --update"
+        )
+    return result
+
+
+def check_tables(result: Any, reporter: Any) -> None:
+    """The comparison of ``run --check``: one table per file, every entry with its verdict.
+
+    Entries are grouped under their first key (``controller``, ``iss``, ...) so that the
+    table fits 80 columns. Printed through the reporter's console (hidden by ``--quiet``)
+    rather than ``Reporter.table``, so that a key never wraps or is cut: the key is what a
+    user looks up in the file.
+    """
+    if reporter.quiet:
+        return
+    from rich import box
+    from rich.markup import escape
+    from rich.table import Table
+
+    for name in sorted({e.file for e in result.entries}, key=lambda f: f != "gains.yaml"):
+        table = Table(
+            title=f"check {name}: old = {result.committed_dir}, new = {result.regenerated_dir}; "
+            "a matrix by its ‖·‖_F, its relative change ‖new − old‖_F / ‖old‖_F",
+            title_justify="left", box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False,
+        )
+        for i, col in enumerate(["entry", "old", "new", "change", "rtol", ""]):
+            table.add_column(col, justify="left" if i == 0 else "right", no_wrap=i == 0)
+        rows = [r for r in result.table_rows() if r[0] == name]
+        rows.sort(key=lambda r: ("." in r[1], r[1]))  # top-level entries first, then by group
+        group = None
+        for _, key, old, new, change, tol, verdict in rows:
+            head, _, rest = key.partition(".")
+            if rest and head != group:
+                table.add_row(f"[bold]{escape(head)}[/]", "", "", "", "", "")
+                group = head
+            status = verdict if verdict == "pass" else f"[bold red]{verdict}[/]"
+            table.add_row(escape(f"  {rest}" if rest else key), escape(old), escape(new),
+                          escape(change), escape(tol), status)
+        reporter.console.print(table)
 
 
 def summary(out: Path, reporter: Any) -> None:

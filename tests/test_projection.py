@@ -225,3 +225,41 @@ def test_bad_arguments(small):
         make_reduced_model(small, I, I, "test", design="tustin")
     with pytest.raises(InputError):
         make_reduced_model(small, I[:, :3], I[:, :4], "test")
+
+
+def _pair_model(rng):
+    """Two identical decoupled 2-state blocks (exactly equal Hankel singular values in pairs)
+    plus one distinct block: the balanced basis is free up to a rotation of each pair."""
+    a = np.array([[0.9, 0.2], [-0.2, 0.85]])
+    b = np.array([[1.0], [0.3]])
+    c = np.array([[0.5, -0.4]])
+    A = sla.block_diag(a, a, 0.5 * a)
+    B = sla.block_diag(b, b, 2.0 * b)          # G ⊕ G ⊕ G₃: every σ of G twice
+    C = sla.block_diag(c, c, c)
+    return A, B, C
+
+
+def test_balanced_coordinates_do_not_depend_on_the_realisation():
+    """Any state change of the same transfer function gives the same balanced (A, B, C),
+    including the free rotation within pairs of equal Hankel singular values and the signs."""
+    from softtrack_cli.reduction.projection import balancing_transform, hsv_clusters
+
+    rng = np.random.default_rng(3)
+    A, B, C = _pair_model(rng)
+    T, Ti, hsv = balancing_transform(A, B, C)
+    ref = (T @ A @ Ti, T @ B, C @ Ti)
+    assert [len(c) for c in hsv_clusters(hsv)].count(2) == 2    # the equal pairs are there
+    for trial in range(5):
+        S = rng.standard_normal(A.shape) + 3 * np.eye(A.shape[0])   # a general state change
+        Si = np.linalg.inv(S)
+        A2, B2, C2 = S @ A @ Si, S @ B, C @ Si
+        T2, Ti2, hsv2 = balancing_transform(A2, B2, C2)
+        np.testing.assert_allclose(hsv2, hsv, rtol=1e-9)
+        for X, Y in zip((T2 @ A2 @ Ti2, T2 @ B2, C2 @ Ti2), ref):
+            np.testing.assert_allclose(X, Y, atol=1e-8 * np.abs(Y).max())
+    # still balanced: both Gramians diagonal and equal to diag(σ)
+    Ab, Bb, Cb = ref
+    P = sla.solve_discrete_lyapunov(Ab, Bb @ Bb.T)
+    Q = sla.solve_discrete_lyapunov(Ab.T, Cb.T @ Cb)
+    np.testing.assert_allclose(P, np.diag(hsv), atol=1e-9 * hsv[0])
+    np.testing.assert_allclose(Q, np.diag(hsv), atol=1e-9 * hsv[0])

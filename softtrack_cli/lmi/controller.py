@@ -64,10 +64,20 @@ Two more reformulations, both exact or stated:
 
   (plus the ``ρ_u Y`` rows), linear in ``(X_t, Y, b)``, with ``β_t = δ + 1/b_β`` convex in ``b_β``.
   It is ``m + m_s + n_ε`` rows smaller (86 → 68 on the trunk).
+- Margins at the level t. The congruence above scales the blocks of (33') unevenly: the
+  ``X_t`` and ``μ`` rows by ``s``, the input rows by ``1/s``. (33') ⪯ −δI and the gain bound
+  ⪯ −δI at the stored normalisation ``X_t ⪰ I`` are therefore exactly (33'') ⪯ −δ t I with
+  ``b_k = 1/(β_k − δ/t)`` and the gain bound ⪯ −δ t I at the level ``t``, and the objective
+  ``Σ c_k β_k = Σ c_k (1/b_k + δ/t)`` (convex). After rescaling to ``t = 1`` every block has
+  the margin ``δ`` whatever ``t`` the solver returns, so one solve suffices (a margin fixed
+  at ``δ`` became ``δ min(t, 1/t)`` after the rescaling and needed a second solve at ``μ₀/t``
+  whenever ``t`` was far from 1: 2 × 100 s on the trunk at r = 16 with Clarabel).
 - The optimum is not attained: the objective keeps falling as ``X_t`` grows in some
   directions (Clarabel crept on for 50+ iterations at 10⁻⁹ residuals on the trunk). The
-  condition number of ``X_t`` is bounded, ``X_t ⪯ x̄ t I`` (:data:`CONDITION_BOUND`); it costs a few
-  per cent of the objective and keeps ``V = zᵀX_t⁻¹z`` well inside float64 for the re-check.
+  condition number of ``X_t`` is bounded, ``X_t ⪯ x̄ t I`` (:data:`CONDITION_BOUND`). The bound
+  is active at the optimum (an interior-point solver that reaches the optimum, CVXOPT, ends
+  at cond X_t = x̄), so x̄ is a design choice; it keeps ``V = zᵀX_t⁻¹z`` well inside float64
+  for the re-check.
 
 The full (33') is re-assembled from the stored ``X_t, K_c, β_t, γ_t, ω_t, μ`` and re-checked
 (:func:`verify_controller`), so nothing above is taken on trust.
@@ -115,14 +125,14 @@ LMI_MARGIN = 1e-6
 #: a badly scaled LMI (entries of X_t up to 1e3) can exceed 1e-6.
 MARGIN_RETRY_FACTORS = (1.0, 10.0, 100.0)
 #: Bound x̄ on the condition number of X_t (``X_t ⪯ x̄ t I``): without it the optimum is not
-#: attained and the solver creeps (module docstring); 1e5 left the designs of the beam and the
-#: trunk unconstrained by it (cond X_t ≈ 1.4e4 and 9e3) and cost < 2 % of the objective, while
-#: 1e4 was active and slowed Clarabel down.
-CONDITION_BOUND = 1e5
-#: Normalisation level t outside [1/T, T] after the rescaling to X_t ⪰ I shrinks the margins
-#: by min(t, 1/t) (module docstring); beyond this factor the design is solved once more with
-#: μ₀/t, which gives t ≈ 1 (the problem is homogeneous).
-RESCALE_TOLERANCE = 1.5
+#: attained (module docstring). It is active at the optimum: on the beam, CVXOPT's optimum of
+#: Σ μβ lies at cond X_t = x̄ for x̄ = 1e4 and 1e5 alike, and the squared gains keep falling
+#: with x̄ (1e5: a 4.6× lower objective than 1e4, but a loop at ρ = 0.950 instead of 0.892
+#: and ‖K_c‖ 133 instead of 1.9e3, which had not settled its tip error in the beam's
+#: point-to-point scenario). 1e4 keeps the loop as fast as its reference model allows and the
+#: LMI well conditioned. Clarabel stops before reaching the bound (cond 6e3 on the beam, at
+#: an objective 2.7× CVXOPT's): its "optimal" on this LMI is its own tolerance, not the optimum.
+CONDITION_BOUND = 1e4
 #: Default objective weights of (33') (module docstring for why all 1).
 OBJECTIVE_WEIGHTS: dict[str, float] = {"beta": 1.0, "gamma": 1.0, "omega": 1.0, "mu": 1.0}
 #: β_t of the literal (33), fixed so that its ``−β_t diag(X_1, I)`` block is linear (the
@@ -505,6 +515,7 @@ def design_controller(
     q_d: int = 0,
     literal_beta: float = LITERAL_BETA,
     margin: float = LMI_MARGIN,
+    condition_bound: float = CONDITION_BOUND,
     solver: str = sdp.DEFAULT_SOLVER,
     solver_options: dict | None = None,
     progress: Callable[[str, float], None] | None = None,
@@ -537,7 +548,10 @@ def design_controller(
     literal_beta : float
         Fixed β_t of the literal (33).
     margin : float, > 0
-    solver : {"clarabel", "scs", "cvxopt"}
+    condition_bound : float, > 1
+        x̄ of ``I ⪯ X_t ⪯ x̄ I`` (structure "full"; :data:`CONDITION_BOUND` for why).
+    solver : {"auto", "clarabel", "scs", "cvxopt"}
+        ``"auto"`` picks by the LMI's size (:func:`~softtrack_cli.lmi.sdp.pick_solver`).
     solver_options : dict, optional
     progress : callable(message, fraction), optional
 
@@ -559,6 +573,8 @@ def design_controller(
     r, m = B_r.shape
     if not 0.0 <= alpha_c < 1.0:
         raise InputError(f"decay rate α_c must lie in [0, 1), got {alpha_c}")
+    if not condition_bound > 1:
+        raise InputError(f"condition_bound must be > 1, got {condition_bound}")
     if kappa_c <= 0 or margin <= 0 or rho_u < 0:
         raise InputError("kappa_c and margin must be > 0 and rho_u ≥ 0")
     if structure not in ("full", "block-diagonal"):
@@ -592,14 +608,14 @@ def design_controller(
     if structure == "full":
         mu0 = max(float(np.linalg.norm(loop.C_tilde, 2)) ** 2, 1.0)
         build = lambda mu_design: _full_problem(cp, loop, R_u, alpha_c, kappa_c, rho_u, w,  # noqa: E731
-                                                delta, mu_design)
+                                                delta, mu_design, condition_bound)
     else:
         mu0 = None
         build = lambda mu_design: _literal_problem(cp, loop, R_u, alpha_c, kappa_c, w,  # noqa: E731
                                                    delta, literal_beta)
     prob, var, M, Gb = build(mu0)
     total_time = 0.0
-    rescaled = False
+    solves: list[dict] = []
     attempt = 0
     while attempt < len(MARGIN_RETRY_FACTORS):
         delta.value = margin * MARGIN_RETRY_FACTORS[attempt]
@@ -608,6 +624,7 @@ def design_controller(
         rep = _solve_or_explain(prob, solver, solver_options, name, structure, alpha_c,
                                 kappa_c, rho_u)
         total_time += rep.wall_time_s
+        solves.append(_solve_record(rep, float(delta.value)))
         sdp.assert_symmetric_value(M, f"controller LMI {name}")
         sdp.assert_symmetric_value(Gb, "controller gain bound")
         values = _values(var, structure, float(delta.value), literal_beta)
@@ -615,18 +632,9 @@ def design_controller(
             loop=loop, structure=structure, name=name, alpha_c=alpha_c, kappa_c=kappa_c,
             rho_u=rho_u, R_u=R_u, N_ff=N_ff, uncertainty=uncertainty, w=w,
             margin=float(delta.value), rc=rc, rep=rep, total_time=total_time, r=r,
-            rows=int(M.shape[0]), **values)
+            rows=int(M.shape[0]), solves=solves, **values)
         if design.verified:
             break
-        level = values["level"]
-        if (structure == "full" and not rescaled
-                and not 1 / RESCALE_TOLERANCE <= level <= RESCALE_TOLERANCE):
-            # the rescaling to X_t ⪰ I shrank the margins by min(t, 1/t): solve once more
-            # at μ₀/t, where t ≈ 1 (the problem is homogeneous), at the same margin
-            rescaled = True
-            mu0 = mu0 / level
-            prob, var, M, Gb = build(mu0)
-            continue
         attempt += 1
     report("controller: done", 1.0)
     if not design.verified:
@@ -645,8 +653,18 @@ def _sym(a: np.ndarray) -> np.ndarray:
     return 0.5 * (a + a.T)
 
 
-def _full_problem(cp, loop: LoopMatrices, R_u, alpha_c, kappa_c, rho_u, w, delta, mu_design):
+def _full_problem(cp, loop: LoopMatrices, R_u, alpha_c, kappa_c, rho_u, w, delta, mu_design,
+                  condition_bound: float = CONDITION_BOUND):
     """(33'') with the gain bound at level t, ``X_t ⪰ t I``, ``X_t ⪯ x̄ t I``, μ = μ₀ fixed.
+
+    The margins are posed at the level ``t`` (module docstring, "Margins at the level t"):
+
+        (33'') ⪯ −δ t I,   b_k = 1/(β_k − δ/t)  (k = β, ω, γ),
+        [[−κ_c X_t, (R Y)ᵀ], [R Y, −t I]] ⪯ −δ t I,   t I ⪯ X_t ⪯ x̄ t I,
+
+    minimising ``Σ_k c_k β_k = Σ_k c_k (1/b_k + δ/t)``. After the congruence ``s = 1/t`` to the
+    stored normalisation ``X_t ⪰ I`` every block of (33') and of the gain bound has the margin
+    ``δ`` exactly, whatever ``t`` the solver returns.
 
     Returns the cvxpy problem, its variables, the (33'') matrix and the gain-bound matrix.
     """
@@ -654,8 +672,8 @@ def _full_problem(cp, loop: LoopMatrices, R_u, alpha_c, kappa_c, rho_u, w, delta
     pt = loop.C_tilde.shape[0]
     X = cp.Variable((nz, nz), symmetric=True, name="X_t")
     Y = cp.Variable((m, nz), name="Y")
-    t = cp.Variable(name="t")                         # level of the gain bound's normalisation
-    b_beta = cp.Variable(nonneg=True, name="b_beta")  # 1/(β_t − δ)
+    t = cp.Variable(nonneg=True, name="t")             # level of the normalisation X_t ⪰ t I
+    b_beta = cp.Variable(nonneg=True, name="b_beta")  # 1/(β_t − δ/t)
     b_omega = cp.Variable(nonneg=True, name="b_omega")
     b_gamma = cp.Variable(nonneg=True, name="b_gamma")
     BB, SS = _sym(loop.B_bar @ loop.B_bar.T), _sym(loop.B_s @ loop.B_s.T)
@@ -670,11 +688,12 @@ def _full_problem(cp, loop: LoopMatrices, R_u, alpha_c, kappa_c, rho_u, w, delta
         sizes.append(m)
     M = sdp.symmetric_block(lower, sizes)
     Gb = sdp.symmetric_block([[-kappa_c * X], [R_u @ Y, -t * np.eye(m)]], [nz, m])
+    w_sum = w["beta"] + w["gamma"] + w["omega"]
     objective = (w["beta"] * cp.inv_pos(b_beta) + w["gamma"] * cp.inv_pos(b_gamma)
-                 + w["omega"] * cp.inv_pos(b_omega))
-    cons = [sdp.negative_definite(M, delta), sdp.negative_definite(Gb, delta),
-            cp.PSD(X - t * np.eye(nz)), cp.PSD(CONDITION_BOUND * t * np.eye(nz) - X),
-            t >= delta]
+                 + w["omega"] * cp.inv_pos(b_omega) + w_sum * delta * cp.inv_pos(t))
+    n_M, n_G = M.shape[0], Gb.shape[0]
+    cons = [cp.PSD(-M - t * delta * np.eye(n_M)), cp.PSD(-Gb - t * delta * np.eye(n_G)),
+            cp.PSD(X - t * np.eye(nz)), cp.PSD(float(condition_bound) * t * np.eye(nz) - X)]
     prob = cp.Problem(cp.Minimize(objective), cons)
     var = dict(X=X, Y=Y, t=t, b_beta=b_beta, b_omega=b_omega, b_gamma=b_gamma, mu=mu)
     return prob, var, M, Gb
@@ -716,8 +735,9 @@ def _literal_problem(cp, loop: LoopMatrices, R_u, alpha_c, kappa_c, w, delta, li
 def _values(var: dict, structure: str, delta: float, literal_beta: float) -> dict:
     """Solved values, rescaled to the stored normalisation ``t = 1`` (``X_t ⪰ I``).
 
-    For (33''): ``β_t = δ + 1/b_β`` (same for ω, γ) at ``μ = μ₀``, then the congruence
-    ``s = 1/t``: ``X_t/t, Y/t, tβ_t, tω_t, tγ_t, μ₀/t`` (``K_c = Y X_t⁻¹`` is unchanged).
+    For (33''): ``β_t = δ/t + 1/b_β`` (same for ω, γ) at ``μ = μ₀``, then the congruence
+    ``s = 1/t``: ``X_t/t, Y/t, tβ_t = δ + t/b_β, tω_t, tγ_t, μ₀/t`` (``K_c = Y X_t⁻¹`` is
+    unchanged).
     """
     X = np.asarray(var["X"].value, float)
     Y = np.asarray(var["Y"].value, float)
@@ -735,7 +755,7 @@ def _values(var: dict, structure: str, delta: float, literal_beta: float) -> dic
             raise NumericalError(f"controller LMI (33'): {key} = {b:g} ≤ 0, so the ISS gain "
                                  "1/b would be infinite; give its objective weight a positive "
                                  "value")
-        inv[key] = (delta + 1.0 / b) * t
+        inv[key] = delta + t / b                  # t · (δ/t + 1/b)
     return dict(X=X / t, Y=Y / t, beta_t=inv["b_beta"], omega_t=inv["b_omega"],
                 gamma_t=inv["b_gamma"], mu=float(var["mu"]) / t, level=t)
 
@@ -763,9 +783,16 @@ def _solve_or_explain(prob, solver, solver_options, name, structure, alpha_c, ka
         raise sdp.InaccurateSolveError(f"{exc}{hint}.", exc.status) from exc
 
 
+def _solve_record(rep: sdp.SolveReport, margin: float) -> dict:
+    """One solve, for ``ControllerDesign.info["solves"]``."""
+    return {"solver": rep.solver, "margin": margin, "wall_time_s": rep.wall_time_s,
+            "compile_time_s": rep.compile_time_s, "solver_time_s": rep.solver_time_s,
+            "iterations": rep.iterations, "fallbacks": list(rep.fallbacks)}
+
+
 def _assemble(*, X, Y, beta_t, omega_t, gamma_t, mu, level, loop, structure, name, alpha_c,
-              kappa_c, rho_u, R_u, N_ff, uncertainty, w, margin, rc, rep, total_time, r, rows
-              ) -> ControllerDesign:
+              kappa_c, rho_u, R_u, N_ff, uncertainty, w, margin, rc, rep, total_time, r, rows,
+              solves=()) -> ControllerDesign:
     Xv = _sym(np.asarray(X, float))
     K_c = np.linalg.solve(Xv, np.asarray(Y, float).T).T        # Y X⁻¹ (X symmetric)
     vals = dict(beta_t=float(beta_t), omega_t=float(omega_t), gamma_t=float(gamma_t),
@@ -787,9 +814,19 @@ def _assemble(*, X, Y, beta_t, omega_t, gamma_t, mu, level, loop, structure, nam
         uncertainty=uncertainty, weights=w, margin=float(margin), verify_margin=vm,
         lmi_check=lmi_check, gain_check=gain_check, integral_rcond=rc, solver=rep.solver,
         status=rep.status, solve_time_s=total_time,
-        info={"lmi_rows": rows, "objective": rep.objective,
+        info={"lmi_rows": rows, "objective": rep.objective, "solves": list(solves),
+              "n_variables": _n_variables(loop, structure),
               "normalisation_level": float(level), "X_t_condition": float(ev[-1] / ev[0])},
         **vals)
+
+
+def _n_variables(loop: LoopMatrices, structure: str) -> int:
+    """Scalar decision variables of the LMI (``X_t`` symmetric, ``Y``, scalars)."""
+    nz, m = loop.B_bar.shape
+    if structure == "full":
+        return nz * (nz + 1) // 2 + m * nz + 4
+    r, pt = loop.r, loop.p_t
+    return r * (r + 1) + pt * (pt + 1) // 2 + m * nz + 3
 
 
 def verify_controller(design: ControllerDesign) -> tuple[LMICheck, LMICheck]:

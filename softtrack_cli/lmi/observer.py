@@ -69,6 +69,12 @@ PBH_RCOND_TOL = 1e-8
 UNIT_MODE_TOL = 1e-12
 #: Modes with |λ| ≥ 1 − this count as not asymptotically stable in the detectability test.
 STABILITY_TOL = 1e-6
+#: CVXOPT tolerances for (29), tighter than the tool's CVXOPT defaults (sdp.py, set for the
+#: controller's nearly unattained optimum): the optimum of (29) is attained, but degenerate in
+#: K_o up to the small tie-breaker, so a relative gap of 1e-3 moved ‖K_o‖ on the beam from 379
+#: to 422 (Clarabel: 379.4); at 1e-6 CVXOPT gives 379.3 in 0.3 s, and on the trunk (r = 16)
+#: the same γ_o as Clarabel to 1e-6 in 1.0 s instead of 4.5 s.
+CVXOPT_OPTIONS = {"reltol": 1e-6, "feastol": 1e-7, "abstol": 1e-7}
 
 
 @dataclass(frozen=True)
@@ -481,7 +487,10 @@ def design_observer(
         Strict margin δ.
     dc_gain_rcond_tol : float
         Detectability tolerance on the DC gain (:func:`check_detectability`).
-    solver : {"clarabel", "scs", "cvxopt"}
+    solver : {"auto", "clarabel", "scs", "cvxopt"}
+        ``"auto"`` picks by the LMI's size (:func:`~softtrack_cli.lmi.sdp.pick_solver`):
+        (29) has ``2 n_o + n_e`` rows (52 on the trunk at r = 16, Clarabel; 82 at r = 26,
+        CVXOPT).
     solver_options : dict, optional
     progress : callable(message, fraction), optional
 
@@ -515,6 +524,7 @@ def design_observer(
         if progress is not None:
             progress(msg, frac)
 
+    solver_options = _with_cvxopt_tolerances(solver, solver_options)
     report("observer: detectability", 0.0)
     detect = check_detectability(A_r, B_r, C_m, q_d, alpha_o=alpha_o,
                                  dc_gain_rcond_tol=dc_gain_rcond_tol)
@@ -611,6 +621,19 @@ def design_observer(
             f"margin up to {design.margin:.1e}. The solver met the margin only to its own "
             "tolerance: keep a tie-breaker weight > 0 or try another solver")
     return design
+
+
+def _with_cvxopt_tolerances(solver: str, options: dict | None) -> dict | None:
+    """:data:`CVXOPT_OPTIONS` beneath the caller's options, when CVXOPT may be used."""
+    key = str(solver).lower()
+    user = dict(options or {})
+    if key == "cvxopt":
+        return {**CVXOPT_OPTIONS, **user}
+    if key == sdp.AUTO:
+        generic = {k: v for k, v in user.items() if k not in sdp.SOLVERS}
+        cvx = {**CVXOPT_OPTIONS, **generic, **dict(user.get("cvxopt", {}))}
+        return {**user, "cvxopt": cvx}
+    return options
 
 
 def _assemble_design(*, K_d, P_d, T, R, A_o, B_o, C_o, A_od, C_od, E, gamma_o, alpha_o,

@@ -31,18 +31,36 @@ from ..errors import ConfigError, DesignImpossibleError, NumericalError
 #: Solvers this tool knows, by the name a config uses, and cvxpy's name for them.
 SOLVERS: dict[str, str] = {"clarabel": "CLARABEL", "scs": "SCS", "cvxopt": "CVXOPT"}
 
-#: Solver used when none is asked for: accurate and fast on the LMIs of this tool up to
-#: about 60 rows (facts.md: 20×20 under a second, 70×70 in 9–14 s).
-DEFAULT_SOLVER = "clarabel"
+#: The config value that lets :func:`pick_solver` choose by the size of the LMI.
+AUTO = "auto"
+
+#: Solver used when none is asked for: chosen by size (:func:`pick_solver`).
+DEFAULT_SOLVER = AUTO
+
+#: Largest PSD block (rows) up to which "auto" tries Clarabel first, CVXOPT beyond.
+#: Measured (bench/bench_synth.py, 2 shared cores): at 22 rows (trunk observer (29), r = 6)
+#: Clarabel 0.17 s, CVXOPT 0.10 s; at 36 rows (trunk controller (33''), r = 6) Clarabel 4.8 s,
+#: CVXOPT 0.5 s; at 52 rows (trunk observer, r = 16) Clarabel 2.5 s, CVXOPT 0.9 s; at 76 rows
+#: (trunk controller, r = 16) Clarabel 80–115 s, CVXOPT 12 s. Clarabel's KKT system holds the
+#: n(n+1)/2-square scaling block of each PSD cone (2926² at 76 rows); CVXOPT factors the Schur
+#: complement in the scalar variables (~800 at r = 16). Up to 40 rows Clarabel is kept: it
+#: takes seconds at most there, and on the controller LMI, whose optimum is nearly unattained
+#: (controller.py), the two solvers stop at different near-optimal points; Clarabel's are the
+#: designs the closed-loop tests validate (CVXOPT's beam design, 38 rows, left a static tip
+#: error of 8e-8 m after the 6 s hold of test_closed_loop, against 5e-8 m required).
+CLARABEL_MAX_ROWS = 40
 
 #: Options passed to each solver unless the caller overrides them. Clarabel's defaults
 #: (1e-8 gaps) are already tight. SCS's default accuracy (1e-4) misses strict margins when
 #: there is an objective (facts.md), so it is tightened here, with more iterations to match.
-#: CVXOPT is left at its defaults (a config may pass ``kktsolver`` or tolerances).
+#: CVXOPT: on the trunk's controller LMI (33'') its Schur complement turns singular once the
+#: relative gap is near 1e-4 (the optimum is nearly unattained, controller.py), so it stops at
+#: a relative gap of 1e-3 (the ISS gains within 0.1 % of their optimum) with residuals of
+#: 1e-6; the primal point is re-checked in float64 anyway (verify.py).
 DEFAULT_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "clarabel": {},
     "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200_000},
-    "cvxopt": {},
+    "cvxopt": {"feastol": 1e-6, "reltol": 1e-3, "abstol": 1e-7, "max_iters": 100},
 }
 
 
@@ -75,9 +93,16 @@ class SolveReport:
     objective : float
         Optimal value (0 for a feasibility problem).
     wall_time_s : float, s
-        Wall-clock time of ``problem.solve`` (including cvxpy's canonicalisation).
+        Wall-clock time of ``problem.solve`` (including cvxpy's canonicalisation); with
+        ``"auto"``, also the time of the solvers that failed before.
     options : dict
         The solver options used.
+    compile_time_s, solver_time_s : float or None, s
+        cvxpy's compile time and the solver's own time (``None`` when not reported).
+    iterations : int or None
+        Interior-point iterations, as the solver reports them.
+    fallbacks : tuple of str
+        With ``"auto"``: the solvers that failed first, with their status.
     """
 
     solver: str
@@ -85,10 +110,59 @@ class SolveReport:
     objective: float
     wall_time_s: float
     options: dict = field(default_factory=dict)
+    compile_time_s: float | None = None
+    solver_time_s: float | None = None
+    iterations: int | None = None
+    fallbacks: tuple = ()
+
+
+#: KKT solvers of CVXOPT tried in turn (unless options name one): "chol" (Cholesky of the
+#: Schur complement GᵀW⁻¹W⁻ᵀG, cvxpy's default) is the fastest (12 s on the trunk's 76-row
+#: controller LMI, 0.33 s per iteration) but ends "singular KKT matrix" near the optimum of
+#: some LMIs (the 30-row test chain's (33'')); "qr" (QR of W⁻ᵀG, no squared condition
+#: number) finished both (20 s on the trunk). "ldl"/"ldl2" were slower or failed.
+CVXOPT_KKT_SOLVERS = ("chol", "qr")
+
+
+def pick_solver(max_rows: int) -> tuple[str, ...]:
+    """The solvers ``"auto"`` tries, in order, for an LMI whose largest PSD block has
+    ``max_rows`` rows.
+
+    Up to :data:`CLARABEL_MAX_ROWS` rows: Clarabel, then CVXOPT. Beyond: CVXOPT (with its
+    KKT solvers :data:`CVXOPT_KKT_SOLVERS` in turn), then Clarabel. The second is tried only
+    when the first ends with a status other than ``"optimal"`` or ``"infeasible"``
+    (:func:`solve`); SCS is never picked (its accuracy misses the strict margins, facts.md;
+    5000 iterations at r = 16 still ended "optimal_inaccurate").
+
+    Parameters
+    ----------
+    max_rows : int
+        Rows of the largest PSD constraint of the problem.
+
+    Returns
+    -------
+    tuple of str
+        Tool names of the solvers, first choice first.
+    """
+    if max_rows <= CLARABEL_MAX_ROWS:
+        return ("clarabel", "cvxopt")
+    return ("cvxopt", "clarabel")
+
+
+def largest_psd_block(problem: Any) -> int:
+    """Rows of the largest PSD constraint of a cvxpy problem (0 when there is none)."""
+    import cvxpy as cp
+
+    sizes = [int(c.args[0].shape[0]) for c in getattr(problem, "constraints", [])
+             if isinstance(c, cp.constraints.PSD)]
+    return max(sizes, default=0)
 
 
 def check_solver(solver: str) -> str:
     """Return cvxpy's name of ``solver`` after checking it is known and installed.
+
+    ``"auto"`` is accepted and checked as the solvers it may pick (both must be installed);
+    its return value is ``"auto"``.
 
     Raises
     ------
@@ -98,9 +172,13 @@ def check_solver(solver: str) -> str:
     import cvxpy as cp
 
     key = str(solver).lower()
+    if key == AUTO:
+        for name in ("clarabel", "cvxopt"):
+            check_solver(name)
+        return AUTO
     if key not in SOLVERS:
         raise ConfigError(
-            f"unknown LMI solver {solver!r}; use one of {sorted(SOLVERS)}"
+            f"unknown LMI solver {solver!r}; use one of {sorted(SOLVERS) + [AUTO]}"
         )
     name = SOLVERS[key]
     if name not in cp.installed_solvers():
@@ -122,10 +200,14 @@ def solve(
     ----------
     problem : cvxpy.Problem
         The problem (anything with ``solve(solver=..., **options)`` and ``status``).
-    solver : {"clarabel", "scs", "cvxopt"}
-        Which solver to use.
+    solver : {"auto", "clarabel", "scs", "cvxopt"}
+        Which solver to use. ``"auto"``: the solvers of :func:`pick_solver` for the size of
+        the largest PSD block, in turn, the next one only when the previous one ended with an
+        :class:`InaccurateSolveError`.
     options : dict, optional
-        Solver options; they update :data:`DEFAULT_SOLVER_OPTIONS` for that solver.
+        Solver options; they update :data:`DEFAULT_SOLVER_OPTIONS` for that solver. With
+        ``"auto"``, a dict keyed by solver name (``{"cvxopt": {...}}``) is accepted too;
+        other options go to every solver tried.
     what : str
         What is being solved, for messages (e.g. ``"observer LMI (29) at α_o = 0.15"``).
 
@@ -147,24 +229,37 @@ def solve(
     import cvxpy as cp
 
     name = check_solver(solver)
-    opts = dict(DEFAULT_SOLVER_OPTIONS.get(str(solver).lower(), {}))
+    if name == AUTO:
+        return _solve_auto(problem, options=options, what=what)
+    key = str(solver).lower()
+    opts = dict(DEFAULT_SOLVER_OPTIONS.get(key, {}))
     opts.update(options or {})
+    # CVXOPT: the fast Cholesky KKT solver first, then the QR one (CVXOPT_KKT_SOLVERS)
+    kkts = (opts.pop("kktsolver"),) if "kktsolver" in opts else (
+        CVXOPT_KKT_SOLVERS if key == "cvxopt" else (None,))
     t0 = time.perf_counter()
-    try:
-        with warnings.catch_warnings():
-            # cvxpy warns "Solution may be inaccurate"; the status check below raises instead
-            warnings.simplefilter("ignore", UserWarning)
-            problem.solve(solver=name, **opts)
-    except cp.error.SolverError as exc:
-        raise InaccurateSolveError(
-            f"{what}: solver {solver!r} failed ({exc})", status="solver_error"
-        ) from exc
+    for i, kkt in enumerate(kkts):
+        run_opts = dict(opts) if kkt is None else dict(opts, kktsolver=kkt)
+        try:
+            with warnings.catch_warnings():
+                # cvxpy warns "Solution may be inaccurate"; the status check below raises
+                warnings.simplefilter("ignore", UserWarning)
+                problem.solve(solver=name, **run_opts)
+        except cp.error.SolverError as exc:
+            if i + 1 < len(kkts):
+                continue
+            raise InaccurateSolveError(
+                f"{what}: solver {solver!r} failed ({exc})", status="solver_error"
+            ) from exc
+        opts = run_opts
+        break
     wall = time.perf_counter() - t0
     status = problem.status
     if status == cp.OPTIMAL:
         value = problem.value
         objective = float(value) if value is not None and np.isfinite(value) else 0.0
-        return SolveReport(str(solver).lower(), status, objective, wall, opts)
+        return SolveReport(str(solver).lower(), status, objective, wall, opts,
+                           **_stats(problem))
     if status == cp.INFEASIBLE:
         raise InfeasibleLMIError(f"{what}: infeasible (solver {solver!r})", status=status)
     raise InaccurateSolveError(
@@ -173,6 +268,49 @@ def solve(
         "margin, or rescale the model.",
         status=str(status),
     )
+
+
+def _stats(problem: Any) -> dict[str, Any]:
+    """cvxpy's compile time and the solver's own time and iterations, where available."""
+    st = getattr(problem, "solver_stats", None)
+    out: dict[str, Any] = {}
+    comp = getattr(problem, "compilation_time", None)
+    if isinstance(comp, (int, float)):
+        out["compile_time_s"] = float(comp)
+    if st is not None:
+        if isinstance(getattr(st, "solve_time", None), (int, float)):
+            out["solver_time_s"] = float(st.solve_time)
+        if isinstance(getattr(st, "num_iters", None), (int, np.integer)):
+            out["iterations"] = int(st.num_iters)
+    return out
+
+
+def _solve_auto(problem: Any, *, options: dict[str, Any] | None, what: str) -> SolveReport:
+    """``solver="auto"``: :func:`pick_solver` by size, the next solver after a failure."""
+    order = pick_solver(largest_psd_block(problem))
+    options = dict(options or {})
+    per_solver = {k: options.pop(k) for k in list(options) if k in SOLVERS}
+    failures: list[str] = []
+    waited = 0.0
+    for key in order:
+        opts = dict(options)
+        opts.update(per_solver.get(key, {}))
+        t0 = time.perf_counter()
+        try:
+            rep = solve(problem, key, options=opts, what=what)
+        except InaccurateSolveError as exc:
+            failures.append(f"{key}: {exc.status}")
+            waited += time.perf_counter() - t0
+            continue
+        if failures:
+            rep = SolveReport(rep.solver, rep.status, rep.objective, rep.wall_time_s + waited,
+                              rep.options, rep.compile_time_s, rep.solver_time_s,
+                              rep.iterations, tuple(failures))
+        return rep
+    raise InaccurateSolveError(
+        f"{what}: no solver of 'auto' ({', '.join(order)}) ended 'optimal' "
+        f"({'; '.join(failures)}); only 'optimal' is accepted. Try another margin or rescale "
+        "the model", status=failures[-1].split(": ", 1)[1] if failures else "unknown")
 
 
 def symmetric_block(lower: Sequence[Sequence[Any]], sizes: Sequence[int]) -> Any:

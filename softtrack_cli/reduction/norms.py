@@ -152,6 +152,7 @@ def impulse_response(
     tol: float = IMPULSE_TAIL_RTOL,
     max_steps: int = IMPULSE_MAX_STEPS,
     progress: Callable[[str, float], None] | None = None,
+    snapshots: list | None = None,
 ) -> ImpulseResponse:
     """Impulse response ``Y_k = C A^k B`` of the full model, one sparse solve per step.
 
@@ -167,6 +168,11 @@ def impulse_response(
         Relative tail of ``‖G‖²``.
     max_steps : int
     progress : callable(str, float) or None
+    snapshots : list or None
+        If a list, the displacement blocks ``q_k`` of the states ``x_k = A^k B`` (each
+        (n, m), m per N) are appended to it, k = 0 … T−1: the snapshots of the
+        pre-reduction (``prereduce.py``); ``span{q_k} = span{v_k}`` since ``q_0 = h v_0``
+        and ``q_k = q_{k−1} + h v_k``.
 
     Returns
     -------
@@ -188,6 +194,8 @@ def impulse_response(
     for k in range(max_steps):
         Y = np.asarray(Cq @ X[n:])
         markov.append(Y)
+        if snapshots is not None:
+            snapshots.append(np.array(X[n:]))
         c = float(np.sum(Y * Y))
         contrib.append(c)
         total += c

@@ -49,6 +49,13 @@ BALANCE_MIN_HSV_RATIO: float = 1e-11
 #: do not define a Petrov–Galerkin projection: W is nearly orthogonal to EV).
 MIN_PROJECTION_RCOND: float = 1e-13
 
+#: Hankel singular values closer than this (relative) form one cluster, whose balanced basis
+#: is fixed only up to a rotation (a symmetric body has exactly equal pairs): rounding would
+#: pick the rotation, and the gains with it. Within a cluster the basis is made canonical
+#: (:func:`canonical_balanced_basis`), at a cost of off-diagonal Gramian entries below this
+#: fraction of σ. Clusters wider than this are determined to rounding/gap < 1e-16/1e-6.
+HSV_CLUSTER_RTOL: float = 1e-6
+
 DESIGNS = ("zoh", "backward-euler")
 COORDINATES = ("balanced", "as-is")
 
@@ -204,7 +211,10 @@ def balancing_transform(
     Solves ``APAᵀ − P + BBᵀ = 0`` and ``AᵀQA − Q + CᵀC = 0``, factors ``P = L_PL_Pᵀ``,
     ``Q = L_QL_Qᵀ``, takes the SVD ``L_QᵀL_P = UΣZᵀ`` and returns
     ``T = Σ^{-1/2}UᵀL_Qᵀ``, ``T⁻¹ = L_PZΣ^{-1/2}``; in the new coordinates both Gramians
-    equal ``diag(Σ)``.
+    equal ``diag(Σ)``. The remaining freedom (a sign per Hankel singular value, a rotation
+    within a cluster of equal ones) is fixed by :func:`canonical_balanced_basis`, so that the
+    coordinates, and every gain designed in them, do not depend on rounding (BLAS threads,
+    machine).
 
     Returns
     -------
@@ -231,7 +241,66 @@ def balancing_transform(
     s = 1.0 / np.sqrt(hsv[:r])
     T = (s[:, None] * U[:, :r].T) @ LQ.T
     T_inv = (LP @ Zt[:r].T) * s[None, :]
-    return T, T_inv, hsv[:r]
+    # fix the rotations within clusters of equal σ and the signs (canonical_balanced_basis)
+    Q = canonical_balanced_basis(T @ B, C @ T_inv, hsv[:r])
+    return Q @ T, T_inv @ Q.T, hsv[:r]
+
+
+def _generic_matrix(rows: int, cols: int) -> np.ndarray:
+    """A fixed, closed-form matrix with no structure a model could share (no random stream)."""
+    golden = (1.0 + np.sqrt(5.0)) / 2.0
+    i = np.arange(1, rows + 1)[:, None]
+    j = np.arange(1, cols + 1)[None, :]
+    return np.sin(golden * i * j + np.sqrt(2.0) * i)
+
+
+def hsv_clusters(hsv: np.ndarray, rtol: float = HSV_CLUSTER_RTOL) -> list[np.ndarray]:
+    """Index groups of consecutive (decreasing) Hankel singular values within ``rtol`` of each other."""
+    groups, start = [], 0
+    for i in range(1, len(hsv) + 1):
+        if i == len(hsv) or hsv[i - 1] - hsv[i] > rtol * hsv[i - 1]:
+            groups.append(np.arange(start, i))
+            start = i
+    return groups
+
+
+def canonical_balanced_basis(B: np.ndarray, C: np.ndarray, hsv: np.ndarray) -> np.ndarray:
+    """Orthogonal ``Q`` that fixes the free rotations and signs of a balanced realisation.
+
+    A balanced realisation ``(A, B, C)`` is unique only up to ``x → Q x`` with ``Q``
+    block-diagonal orthogonal over the clusters of equal Hankel singular values (a sign for
+    each simple one). For each cluster ``c``, with ``N_c = [B_c, C_cᵀ] Γ`` (``B_c`` the
+    cluster's rows of ``B``, ``C_c`` its columns of ``C``, ``Γ`` a fixed generic matrix so that
+    no symmetry of the model makes a column vanish), the QR factorisation ``N_c = Q_c R_c``
+    with ``diag(R_c) > 0`` gives the block ``Q_cᵀ``: then ``Q_cᵀ N_c = R_c`` is upper triangular
+    with a positive diagonal, the same for every realisation that differs by a rotation.
+
+    Parameters
+    ----------
+    B : (r, m) float
+    C : (p, r) float
+        Input and output matrices in balanced coordinates.
+    hsv : (r,) float
+        Their Hankel singular values, decreasing.
+
+    Returns
+    -------
+    Q : (r, r) float
+        Orthogonal, block diagonal over :func:`hsv_clusters`; use ``x ← Q x``.
+    """
+    r = B.shape[0]
+    N = np.hstack([B, C.T])
+    N = N @ _generic_matrix(N.shape[1], N.shape[1])
+    Q = np.eye(r)
+    for idx in hsv_clusters(hsv):
+        block = N[idx]                               # (k, m + p)
+        if block.shape[0] > block.shape[1]:
+            continue  # more equal values than inputs and outputs: no canonical choice here
+        q, rr = np.linalg.qr(block)                  # block = q rr, q (k, k) orthogonal
+        signs = np.sign(np.diag(rr))
+        signs[signs == 0] = 1.0
+        Q[np.ix_(idx, idx)] = (q * signs[None, :]).T  # Q_c block = diag(signs) rr: canonical
+    return Q
 
 
 def make_reduced_model(

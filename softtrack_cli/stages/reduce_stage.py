@@ -21,23 +21,43 @@ from . import Stage, StageContext, StageOutput, config_error, register
 
 
 def _reducer(method: str, system, section, design: str, coords: str | None = None,
-             irka_runs: dict[int, Any] | None = None) -> Callable[[int], Any]:
+             irka_runs: dict[int, Any] | None = None, full=None, pre=None) -> Callable[[int], Any]:
     """A callable ``r ↦ ReducedModel`` for one method (solving shared work once).
 
     ``irka_runs`` shares IRKA's bases between the table, the order search and the design
-    model: they depend on the order only, not on the design or the coordinates.
+    model: they depend on the order only, not on the design or the coordinates. With a
+    pre-reduction ``pre`` (``reduction/prereduce.py``), IRKA and BT run on the pre-reduced
+    model and their bases are lifted to the full model (``V = V_0V_1``, ``W = W_0W_1``); the
+    reduced model is then made from the full model as without it. Modal truncation and POD
+    always use the full model (the snapshot space need not hold modes the inputs do not reach).
     """
     coords = coords or section.coordinates
     which = section.outputs
+    from ..reduction.projection import make_reduced_model
+
+    def pre_info() -> dict:
+        return {"prereduction": pre.info()} if pre is not None else {"prereduction": None}
+
+    def check_pre_order(r: int) -> None:
+        if pre is not None and r >= pre.system.nx:
+            raise DesignImpossibleError(
+                f"reduce ({method}, r = {r}): the pre-reduced model has only {pre.system.nx} states "
+                f"(its own relative H2 error is {pre.h2_error.relative:.2e}); lower the order, raise "
+                "reduce.prereduce_max_basis or lower reduce.prereduce_rtol, or set reduce.prereduce: off"
+            )
+
     if method == "irka":
         from ..reduction.irka import irka
-        from ..reduction.projection import make_reduced_model
+        from ..reduction.prereduce import lift_irka
 
         cache: dict[int, Any] = {} if irka_runs is None else irka_runs
 
         def reduce_irka(r: int):
             if r not in cache:
-                cache[r] = irka(system, r, which=which, tol=section.irka_tol, max_iter=section.irka_max_iter)
+                check_pre_order(r)
+                target = pre.system if pre is not None else system
+                res = irka(target, r, which=which, tol=section.irka_tol, max_iter=section.irka_max_iter, full=full)
+                cache[r] = lift_irka(pre, res) if pre is not None else res
             res = cache[r]
             info = {
                 "converged": bool(res.converged),
@@ -48,6 +68,7 @@ def _reducer(method: str, system, section, design: str, coords: str | None = Non
                 "shifts_imag": np.imag(res.shifts).tolist(),
                 "shift_change_history": [float(x) for x in res.shift_change_history],
                 "h2_error_history": [float(x) for x in res.h2_error_history],
+                **pre_info(),
             }
             return make_reduced_model(system, res.V, res.W, "irka", design=design, coordinates=coords, info=info)
 
@@ -55,8 +76,26 @@ def _reducer(method: str, system, section, design: str, coords: str | None = Non
     if method == "bt":
         from ..reduction.bt import bt_reducer
 
-        return bt_reducer(system, output=which, design=design, coordinates=coords,
-                          tol=section.bt_adi_tol, max_steps=section.bt_adi_max_steps)
+        if pre is None:
+            return bt_reducer(system, output=which, design=design, coordinates=coords,
+                              tol=section.bt_adi_tol, max_steps=section.bt_adi_max_steps)
+        from ..reduction.bt import DENSE_MAX_STATES, balanced_bases, gramian_factors
+
+        factors: dict[str, Any] = {}
+
+        def reduce_bt(r: int):
+            check_pre_order(r)
+            if "f" not in factors:
+                # exact Gramians of the small model when it is small enough, else low-rank ADI
+                gram = "dense" if pre.system.nx <= DENSE_MAX_STATES else "adi"
+                factors["f"] = gramian_factors(pre.system, output=which, gramians=gram,
+                                               tol=section.bt_adi_tol, max_steps=section.bt_adi_max_steps)
+            bases = balanced_bases(pre.system, r, output=which, factors=factors["f"])
+            V, W = pre.lift(bases.V, bases.W)
+            return make_reduced_model(system, V, W, "bt", design=design, coordinates=coords,
+                                      info={**bases.info, **pre_info()})
+
+        return reduce_bt
     if method == "pod":
         from ..reduction.pod import pod_reducer
 
@@ -66,11 +105,13 @@ def _reducer(method: str, system, section, design: str, coords: str | None = Non
     return modal_reducer(system, design=design, coordinates=coords)
 
 
-def frequency_response(system, reduced_be, design_model, which: str, h: float, n_points: int) -> dict[str, np.ndarray]:
+def frequency_response(system, reduced_be, design_model, which: str, h: float, n_points: int,
+                       reference=None) -> dict[str, np.ndarray]:
     """Singular values of the full and reduced transfer matrices on the unit circle.
 
-    One sparse complex factorisation per frequency for the full model; the reduced models
-    are evaluated densely. ``z = e^{i 2π f h}`` for ``f`` log-spaced up to Nyquist.
+    One sparse complex factorisation per frequency for the full model (or for ``reference``,
+    the pre-reduced model standing in for it); the reduced models are evaluated densely.
+    ``z = e^{i 2π f h}`` for ``f`` log-spaced up to Nyquist.
 
     Returns
     -------
@@ -85,9 +126,10 @@ def frequency_response(system, reduced_be, design_model, which: str, h: float, n
     C_d = reduced_outputs(system.model, design_model.V, which)
     out = {"frequency_hz": freqs, "full": [], "reduced_backward_euler": [], "design_model": []}
     r = reduced_be.A.shape[0]
+    ref = system if reference is None else reference
     for f in freqs:
         z = np.exp(2j * np.pi * f * h)
-        out["full"].append(np.linalg.svd(system.transfer(z, which), compute_uv=False))
+        out["full"].append(np.linalg.svd(ref.transfer(z, which), compute_uv=False))
         G_be = C_be @ np.linalg.solve(z * np.eye(r) - reduced_be.A, reduced_be.B)
         G_d = C_d @ np.linalg.solve(z * np.eye(r) - design_model.A, design_model.B)
         out["reduced_backward_euler"].append(np.linalg.svd(G_be, compute_uv=False))
@@ -109,6 +151,9 @@ def _jsonable(value: Any) -> Any:
 def compute(ctx: StageContext) -> StageOutput:
     from ..model.descriptor import DescriptorModel, DiscreteSystem
     from ..reduction.norms import h2_errors, hinf_errors, impulse_response
+    from ..reduction.prereduce import (PREREDUCE_AUTO_MIN_STATES, PREREDUCE_NEGLIGIBLE_ERROR, prereduce,
+                                       use_prereduction)
+    from ..reduction.projection import reduced_outputs
     from .assemble_stage import mechanical_from_artifact
 
     section = ctx.config.reduce
@@ -121,7 +166,23 @@ def compute(ctx: StageContext) -> StageOutput:
     rows: list[list[Any]] = []
     with ctx.reporter.progress("reduce") as progress:
         progress("full-order impulse response", 0.02)
-        full = impulse_response(system, which=section.outputs)
+        decision = use_prereduction(section.prereduce, system.nx)
+        snapshots: list | None = None if decision is False else []
+        full = impulse_response(system, which=section.outputs, snapshots=snapshots)
+        pre, pre_note = None, None
+        if snapshots is not None:
+            progress("pre-reduction (mass POD of the impulse response)", 0.04)
+            pre = prereduce(system, full, snapshots, rtol=section.prereduce_rtol,
+                            max_basis=section.prereduce_max_basis)
+            del snapshots
+            eps = pre.h2_error.relative
+            if decision is None and not eps <= PREREDUCE_NEGLIGIBLE_ERROR:
+                pre_note = (f"pre-reduction not used: its own relative H2 error {eps:.2e} exceeds "
+                            f"{PREREDUCE_NEGLIGIBLE_ERROR:.0e} (prereduce: auto below {PREREDUCE_AUTO_MIN_STATES} states)")
+                pre = None
+            elif not eps <= PREREDUCE_NEGLIGIBLE_ERROR:
+                pre_note = (f"the pre-reduction's own relative H2 error {eps:.2e} is not negligible: every "
+                            "error below includes it; raise reduce.prereduce_max_basis or lower reduce.prereduce_rtol")
         # ---- the Table I analogue: backward-Euler projections against the backward-Euler full model
         table: dict[str, list[float]] = {}
         failures: list[str] = []
@@ -129,7 +190,8 @@ def compute(ctx: StageContext) -> StageOutput:
         methods = list(dict.fromkeys(section.table_methods))
         for i, method in enumerate(methods):
             # coordinates do not change an H2 error: "as-is" also covers non-minimal models
-            reducer = _reducer(method, system, section, "backward-euler", coords="as-is", irka_runs=irka_runs)
+            reducer = _reducer(method, system, section, "backward-euler", coords="as-is", irka_runs=irka_runs,
+                               full=full, pre=pre)
             errors = []
             for j, r in enumerate(section.table_orders):
                 progress(f"{method} r = {r}", 0.05 + 0.6 * (i + j / len(section.table_orders)) / len(methods))
@@ -145,7 +207,7 @@ def compute(ctx: StageContext) -> StageOutput:
             table[method] = errors
         # ---- the order
         progress("choosing the order", 0.7)
-        reducer_be = _reducer(section.method, system, section, "backward-euler", irka_runs=irka_runs)
+        reducer_be = _reducer(section.method, system, section, "backward-euler", irka_runs=irka_runs, full=full, pre=pre)
         if section.order == "auto":
             from ..reduction.order import select_order
 
@@ -181,11 +243,18 @@ def compute(ctx: StageContext) -> StageOutput:
         progress(f"design model, r = {order}", 0.8)
         final_be = reducer_be(order)
         err_be = h2_errors(system, [final_be], full=full, which=section.outputs)[0]
-        final = final_be if section.design == "backward-euler" else _reducer(section.method, system, section, section.design, irka_runs=irka_runs)(order)
+        final = final_be if section.design == "backward-euler" else _reducer(
+            section.method, system, section, section.design, irka_runs=irka_runs, full=full, pre=pre)(order)
+        # with a pre-reduction, its transfer function stands in for the full one in the sweeps
+        # (one dense small solve per frequency instead of a full-size complex factorisation)
+        reference = system if pre is None else pre.system
         progress("H∞ error", 0.85)
-        hinf = hinf_errors(system, [final_be], which=section.outputs, n_points=section.hinf_points)[0]
+        C_be = reduced_outputs(system.model, final_be.V, section.outputs)
+        hinf = hinf_errors(reference, [(final_be.A, final_be.B, C_be)], which=section.outputs,
+                           n_points=section.hinf_points)[0]
         progress("frequency response", 0.92)
-        bode = frequency_response(system, final_be, final, section.outputs, h, section.bode_points)
+        bode = frequency_response(system, final_be, final, section.outputs, h, section.bode_points,
+                                  reference=reference)
     if final.m >= final.r:
         ctx.reporter.warn(f"r = {final.r} ≤ m = {final.m}: stage bound needs r > m")
 
@@ -203,6 +272,11 @@ def compute(ctx: StageContext) -> StageOutput:
         "table": {"orders": np.asarray(section.table_orders, dtype=np.int64), "methods": methods,
                   **{m: np.asarray(v) for m, v in table.items()}},
         "lightly_damped_modes_hz": np.asarray(kept_modes),
+        "prereduction_json": json.dumps(
+            {"mode": section.prereduce, "used": pre is not None, "note": pre_note,
+             **(pre.info() if pre is not None else {}),
+             "reference_of_hinf_and_bode": "pre-reduced model" if pre is not None else "full model"},
+            sort_keys=True),
         "measured_names": list(mech.measured_names), "tracked_names": list(mech.tracked_names),
     }
 
@@ -218,6 +292,15 @@ def compute(ctx: StageContext) -> StageOutput:
 
     def summary(reporter) -> None:
         reporter.info(f"reduce: full-order H2 norm ‖G‖ = {full.h2_norm:.4g} ({full.steps} impulse steps, outputs: {section.outputs})")
+        if pre is not None:
+            reporter.info(
+                f"reduce: pre-reduction ({section.prereduce}): mass-POD basis of the impulse response, "
+                f"{pre.k} of {pre.n_snapshots} snapshot directions ({2 * pre.k} states), its own relative H2 "
+                f"error {pre.h2_error.relative:.2e}; IRKA and BT run on it, errors are against the full model, "
+                "the H∞ sweep and the plot use it as the reference"
+            )
+        if pre_note:
+            reporter.warn(f"reduce: {pre_note}")
         reporter.table(
             "relative H2 error (56), backward-Euler projections vs the backward-Euler full model",
             ["r"] + methods,

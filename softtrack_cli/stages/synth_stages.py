@@ -135,6 +135,7 @@ def compute_controller(ctx: StageContext) -> StageOutput:
             weights=dict(cfg.objective_weights),
             structure=cfg.structure,
             feedforward=cfg.feedforward,
+            condition_bound=cfg.condition_bound,
             q_d=q_d,
             margin=cfg.margin,
             solver=cfg.solver,
@@ -177,9 +178,13 @@ def compute_controller(ctx: StageContext) -> StageOutput:
         return path
 
     def summary(reporter) -> None:
+        solves = design.info.get("solves", [])
+        fallbacks = [f for rec in solves for f in rec.get("fallbacks", [])]
         reporter.info(
             f"synth-controller: LMI (33'), structure {design.structure}, reference {reference.kind}, "
-            f"solved with {design.solver} in {design.solve_time_s:.2f} s"
+            f"{design.info.get('lmi_rows')} rows, {design.info.get('n_variables')} scalar variables; "
+            f"{len(solves)} solve(s) with {design.solver} in {design.solve_time_s:.2f} s"
+            + (f" (after {', '.join(fallbacks)})" if fallbacks else "")
         )
         reporter.table(
             "controller (33'), ISS coefficients in output-scaled units",

@@ -1,0 +1,49 @@
+"""The paper's design path on the trunk is not safe on the robot, and softtrack says so (method.md §8).
+
+``configs/trunk_paper.yaml``: backward-Euler design model at r = 8, η measured on that model.
+The loop is certified on the design model, but its spectral radius on the same body
+integrated accurately is much closer to 1 (spillover of the bending mode that backward Euler
+over-damps), and with Clarabel's gains it is above 1. The verdict must say that the
+certificate covers the design model only, and ``run`` must exit 1 (a failing verdict).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from softtrack_cli.cli import main
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "trunk_paper.yaml"
+
+
+def run_until_certify(config: Path, out: Path) -> dict:
+    with pytest.raises(SystemExit) as info:
+        main(["run", str(config), "--out", str(out), "-q", "--until", "certify"])
+    assert info.value.code == 1
+    cert = yaml.safe_load((out / "certificate.yaml").read_text())
+    assert cert["verdict"] == "design-model"
+    assert not cert["certified_for_robot"]
+    assert cert["full_order"]["design_model"]["verified"]
+    assert cert["full_order"]["design_model"]["spectral_radius"] < 0.95
+    return cert
+
+
+@pytest.mark.slow
+def test_backward_euler_design_is_certified_on_the_model_only(tmp_path):
+    cert = run_until_certify(CONFIG, tmp_path / "out")
+    rho_design = cert["full_order"]["design_model"]["spectral_radius"]
+    rho_robot = cert["full_order"]["accurate_plant"]["spectral_radius"]
+    assert rho_robot > rho_design + 0.03
+
+
+@pytest.mark.slow
+def test_clarabel_gains_on_the_paper_path_are_unstable_on_the_robot(tmp_path):
+    config = tmp_path / "trunk_paper_clarabel.yaml"
+    data = yaml.safe_load(CONFIG.read_text())
+    data["controller"] = {"solver": "clarabel", "condition_bound": 1.0e5}
+    config.write_text(yaml.safe_dump(data))
+    cert = run_until_certify(config, tmp_path / "out")
+    assert cert["full_order"]["accurate_plant"]["spectral_radius"] > 1.0
