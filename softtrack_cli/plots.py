@@ -171,3 +171,42 @@ def plot_scenario(path: Path, result, baseline, wanted: np.ndarray, names, cable
     path = _save(fig, path)
     plt.close(fig)
     return path
+
+
+def plot_manifold(path: Path, levels: Mapping[str, float | None], c: float) -> Path:
+    """The invariant manifold (41) against the workspace level ``c`` (method.md §7).
+
+    Horizontal bars of squared reduced-state radii on a log scale: the workspace level ``c``
+    on which ``‖ε‖ ≤ η`` was measured, the largest ``‖x_r‖²`` sampled there, and the bounds
+    on ``‖x_r‖²`` (tight normalisation, ℓ1 from rest, the paper's ``λ_min`` normalisation).
+    The certificate needs the manifold below ``c``.
+
+    Parameters
+    ----------
+    levels : mapping label → float or None
+        Squared radii in the design coordinates of ``x_r`` (None: not computed, skipped).
+    c : float
+        The workspace level, drawn as a vertical line.
+    """
+    plt = _figure()
+    items = [(k, float(v)) for k, v in levels.items() if v is not None and np.isfinite(v) and v > 0]
+    fig, ax = plt.subplots(figsize=(7, 0.6 * len(items) + 1.4))
+    labels = [k for k, _ in items]
+    values = [v for _, v in items]
+    colors = ["tab:green" if v < c else "tab:red" for v in values]
+    ax.barh(range(len(items)), values, color=colors, alpha=0.8)
+    ax.axvline(c, color="k", ls="--", label=f"workspace level c = {c:.3g}")
+    for i, v in enumerate(values):
+        ax.text(v, i, f"  {100 * v / c:.3g} % of c", va="center", fontsize=8)
+    ax.set_yticks(range(len(items)), labels)
+    ax.set_xscale("log")
+    ax.set_xlabel("‖x_r‖² (reduced coordinates)")
+    ax.set_title("invariant manifold (41) against the workspace")
+    ax.invert_yaxis()
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3, axis="x")
+    xmax = max(values + [c]) * 30
+    ax.set_xlim(min(values + [c]) / 3, xmax)
+    path = _save(fig, path)
+    plt.close(fig)
+    return path

@@ -201,6 +201,8 @@ def test_trunk_at_r6_designs_or_is_refused_with_the_reason(tmp_path, capsys):
         assert code == 3
         assert "synth-observer" in out + err or "observer" in out + err
         assert "detectab" in (out + err)
+        # the message names the lost actuation pattern: the saddle cable1 − cable2 + cable3 − cable4
+        assert "[+0.5 -0.5 +0.5 -0.5]" in " ".join((out + err).split())
 
 
 def test_a_looser_condition_bound_cannot_raise_the_optimum(model):

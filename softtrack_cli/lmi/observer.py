@@ -334,12 +334,19 @@ def check_detectability(A_r: np.ndarray, B_r: np.ndarray, C_m: np.ndarray, q_d: 
             f"DC-gain singular values: {np.array2string(sv_full, precision=3)}")
     rcond = float(sv[-1] / sv[0]) if sv[0] > 0 else 0.0
     if rcond < dc_gain_rcond_tol:
+        # the input combination the measurements (nearly) miss: the last right singular vector,
+        # with its sign fixed so that its first significant entry is positive
+        v_min = np.linalg.svd(G0)[2][-1]
+        first = v_min[np.flatnonzero(np.abs(v_min) > 0.1 * np.max(np.abs(v_min)))[0]]
+        v_min = v_min * np.sign(first)
         raise DesignImpossibleError(
             f"observer not detectable at z = 1 (judged by conditioning): the DC gain "
             f"C_m (I − A_r)⁻¹ B_r has σ_min/σ_max = {rcond:.2e} < {dc_gain_rcond_tol:g} "
-            f"(singular values {np.array2string(sv, precision=3)}); one combination of the "
-            f"unknown inputs d_u is (nearly) invisible in the measurements; {hint}, or raise "
-            "the reduced order if the full model's DC gain is better conditioned (method.md §3)")
+            f"(singular values {np.array2string(sv, precision=3)}); the combination "
+            f"{np.array2string(v_min, precision=2, sign='+')} of the unknown inputs d_u (one entry "
+            f"per actuator) is (nearly) invisible in the measurements, so the reduced model has "
+            f"lost that actuation pattern; {hint}, or raise the reduced order if the full "
+            "model's DC gain is better conditioned (method.md §3)")
     threshold = 1.0 - STABILITY_TOL
     if alpha_o is not None:
         threshold = min(threshold, float(np.sqrt(1.0 - alpha_o)))

@@ -127,6 +127,17 @@ def compute(ctx: StageContext) -> StageOutput:
         write_text_atomic(path, _yaml(record))
         return path
 
+    def plot() -> Path:
+        from ..plots import plot_manifold
+
+        sampled = float(bound.read("max_reduced_state_norm")) ** 2
+        return plot_manifold(ctx.out_dir / "certify_manifold.png", {
+            "largest ‖x_r‖² sampled": sampled,
+            "manifold (41), tight": float(iss.radius_sq_tight),
+            "ℓ1 bound, from rest": record["iss"]["l1_radius_sq_from_rest"],
+            "manifold (41), paper's λ_min": float(iss.radius_sq_paper),
+        }, c)
+
     def summary(reporter) -> None:
         pct = record["iss"]["percent_of_workspace"]
         reporter.table(
@@ -156,7 +167,7 @@ def compute(ctx: StageContext) -> StageOutput:
     failure = None if decision.certified_for_robot else (
         f"certify: not certified for the robot ({decision.level}): " + "; ".join(decision.reasons)
     )
-    return StageOutput(payload=payload, summary=summary, side_files=[write_yaml], failure=failure)
+    return StageOutput(payload=payload, summary=summary, side_files=[write_yaml, plot], failure=failure)
 
 
 def _matrix(iss, name: str) -> np.ndarray:
