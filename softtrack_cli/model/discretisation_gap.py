@@ -28,6 +28,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..reduction.irka import lowest_modes
+from ..reduction.norms import dense_h2_norm
 from .descriptor import DiscreteSystem
 
 #: Relative tolerance on ``φᵀDφ`` being diagonal (Rayleigh damping): a general damping
@@ -122,11 +123,6 @@ def modal_discretisations(
             (sla.block_diag(*blocks_zoh), np.vstack(B_zoh), C))
 
 
-def _h2(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> float:
-    P = sla.solve_discrete_lyapunov(A, B @ B.T)
-    return float(np.sqrt(max(np.trace(C @ P @ C.T), 0.0)))
-
-
 def be_zoh_distance(system: DiscreteSystem, n_modes: int, which: str = "all") -> DiscretisationGap:
     """``‖G_BE − G_ZOH‖_H2`` of the k lowest modes of the full model (method.md §3).
 
@@ -149,6 +145,6 @@ def be_zoh_distance(system: DiscreteSystem, n_modes: int, which: str = "all") ->
     C_err = np.hstack([C1, -C2])
     return DiscretisationGap(
         n_modes=int(A1.shape[0] // 2), h=float(system.model.h),
-        h2_backward_euler=_h2(A1, B1, C1), h2_zoh=_h2(A2, B2, C2),
-        distance=_h2(A_err, B_err, C_err),
+        h2_backward_euler=dense_h2_norm(A1, B1, C1), h2_zoh=dense_h2_norm(A2, B2, C2),
+        distance=dense_h2_norm(A_err, B_err, C_err),
     )
