@@ -199,6 +199,19 @@ class DescriptorModel:
         """``G = [[hHᵀ], [0]]``, (2n, m) sparse."""
         return sp.vstack([self.h * self.H.T, sp.csr_matrix((self.n, self.m))], format="csr")
 
+    def dense_state_space(self) -> tuple[np.ndarray, np.ndarray]:
+        """Dense ``A = E⁻¹F`` (2n, 2n) and ``B = E⁻¹G`` (2n, m), for small models only.
+
+        One dense LU of ``E``; a large model is applied through solves with ``S`` instead
+        (:class:`DiscreteSystem`).
+        """
+        import scipy.linalg as sla
+
+        lu = sla.lu_factor(self.E().toarray())
+        A = sla.lu_solve(lu, self.F().toarray())
+        B = sla.lu_solve(lu, self.G().toarray())
+        return A, B
+
     def output_matrix(self, which: str = "measured") -> sp.csr_matrix:
         """Output matrix ``[0, C_q]`` on ``x = (v, q)``.
 

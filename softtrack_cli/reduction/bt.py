@@ -640,9 +640,7 @@ def dense_gramian_factors(system, output="all") -> tuple[LowRankGramian, LowRank
             f"balanced truncation: gramians 'dense' is for 2n ≤ {DENSE_MAX_STATES} states, "
             f"the model has {nx}; use gramians 'adi'"
         )
-    E = system.model.E().toarray()
-    A = np.linalg.solve(E, system.model.F().toarray())
-    B = np.linalg.solve(E, system.model.G().toarray())
+    A, B = system.model.dense_state_space()
     C = _output(system, output).toarray()
     P = sla.solve_discrete_lyapunov(A, B @ B.T)
     Q = sla.solve_discrete_lyapunov(A.T, C.T @ C)
@@ -654,7 +652,7 @@ def dense_gramian_factors(system, output="all") -> tuple[LowRankGramian, LowRank
 
     Z = psd_factor(P)
     R = psd_factor(Q)
-    L = np.linalg.solve(E.T, R)
+    L = np.linalg.solve(system.model.E().toarray().T, R)
     one = np.zeros(1)
     empty = np.zeros(0, complex)
     return (LowRankGramian(Z, one, empty, True, "dense"), LowRankGramian(L, one, empty, True, "dense"))

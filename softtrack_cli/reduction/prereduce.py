@@ -302,7 +302,8 @@ def prereduce(
     if progress is not None:
         progress("pre-reduction: factorising the small model", 0.6)
     small_system = DiscreteSystem(small, backend="splu")
-    A0, B0, C0 = _dense_state_space(small, full.which)
+    A0, B0 = small.dense_state_space()
+    C0 = small.output_matrix(full.which).toarray()
     err = h2_errors(system, [(A0, B0, C0)], full=full, which=full.which)[0]
     energy = float(np.sum(sv**2))
     dropped = float(np.sum(sv[k:] ** 2) / energy) if energy > 0 else 0.0
@@ -312,14 +313,6 @@ def prereduce(
         basis=Phi, model=small, system=small_system, singular_values=sv, n_snapshots=int(n_snap),
         dropped_energy=dropped, h2_error=err, orthonormality_error=ortho, rtol=float(rtol), _mass_basis=MPhi,
     )
-
-
-def _dense_state_space(model: DescriptorModel, which: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Dense ``A = E⁻¹F``, ``B = E⁻¹G``, ``C`` of a small descriptor model (2k states)."""
-    E = model.E().toarray()
-    A = np.linalg.solve(E, model.F().toarray())
-    B = np.linalg.solve(E, model.G().toarray())
-    return A, B, model.output_matrix(which).toarray()
 
 
 def lift_irka(pre: PreReduction, result):
