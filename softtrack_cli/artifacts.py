@@ -24,10 +24,11 @@ import hashlib
 import json
 import os
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping
 
 import h5py
 import numpy as np
@@ -134,6 +135,34 @@ def _as_storable(value: Any) -> Any:
     raise TypeError(f"cannot store {type(value).__name__} in an artifact")
 
 
+@contextmanager
+def atomic_target(path: Path, suffix: str = ".tmp") -> Iterator[Path]:
+    """A temporary file beside ``path`` that replaces it only when the block succeeds.
+
+    The block writes the yielded path; on normal exit it is renamed over ``path``
+    (``os.replace``, atomic on one file system), on an exception it is removed and ``path``
+    is left as it was. A reader never sees a half-written file. ``suffix`` lets writers that
+    infer the format from the name (matplotlib) see the right extension.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write a text file through a temporary file and a rename (its folder is created)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_target(path) as tmp:
+        tmp.write_text(text)
+
+
 def write_artifact(
     path: Path,
     stage: str,
@@ -187,47 +216,39 @@ def write_artifact(
             _update_hash(hasher, key, stored if isinstance(stored, np.ndarray) else stored)
     content_hash = hasher.hexdigest()
 
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp_name, "w") as f:
-            f.attrs["softtrack_schema"] = SCHEMA_VERSION
-            f.attrs["stage"] = stage
-            f.attrs["tool_version"] = __version__
-            f.attrs["created"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
-            f.attrs["config_hash"] = config_hash
-            f.attrs["config_sections"] = json.dumps(
-                dict(config_sections), sort_keys=True, default=_json_default
-            )
-            f.attrs["content_hash"] = content_hash
-            timing = f.create_group("timing")
-            for name, value in sorted((timings or {}).items()):
-                timing.attrs[name] = float(value)
-            prov = f.create_group("provenance")
-            for name, art in sorted(upstream.items()):
-                g = prov.create_group(name)
-                g.attrs["content_hash"] = art.content_hash
-                g.attrs["path"] = str(art.path)
-            data = f.create_group("data")
-            for key, value in leaves:
-                if isinstance(value, _SparseLeaf):
-                    g = data.create_group(key)
-                    g.attrs["sparse_format"] = "csc"
-                    g.create_dataset("data", data=value.matrix.data)
-                    g.create_dataset("indices", data=value.matrix.indices.astype(np.int64))
-                    g.create_dataset("indptr", data=value.matrix.indptr.astype(np.int64))
-                    g.create_dataset("shape", data=np.asarray(value.matrix.shape, dtype=np.int64))
+    with atomic_target(path) as tmp_name, h5py.File(tmp_name, "w") as f:
+        f.attrs["softtrack_schema"] = SCHEMA_VERSION
+        f.attrs["stage"] = stage
+        f.attrs["tool_version"] = __version__
+        f.attrs["created"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        f.attrs["config_hash"] = config_hash
+        f.attrs["config_sections"] = json.dumps(
+            dict(config_sections), sort_keys=True, default=_json_default
+        )
+        f.attrs["content_hash"] = content_hash
+        timing = f.create_group("timing")
+        for name, value in sorted((timings or {}).items()):
+            timing.attrs[name] = float(value)
+        prov = f.create_group("provenance")
+        for name, art in sorted(upstream.items()):
+            g = prov.create_group(name)
+            g.attrs["content_hash"] = art.content_hash
+            g.attrs["path"] = str(art.path)
+        data = f.create_group("data")
+        for key, value in leaves:
+            if isinstance(value, _SparseLeaf):
+                g = data.create_group(key)
+                g.attrs["sparse_format"] = "csc"
+                g.create_dataset("data", data=value.matrix.data)
+                g.create_dataset("indices", data=value.matrix.indices.astype(np.int64))
+                g.create_dataset("indptr", data=value.matrix.indptr.astype(np.int64))
+                g.create_dataset("shape", data=np.asarray(value.matrix.shape, dtype=np.int64))
+            else:
+                stored = _as_storable(value)
+                if isinstance(stored, np.ndarray) and stored.size > 4096:
+                    data.create_dataset(key, data=stored, compression="gzip", compression_opts=1)
                 else:
-                    stored = _as_storable(value)
-                    if isinstance(stored, np.ndarray) and stored.size > 4096:
-                        data.create_dataset(key, data=stored, compression="gzip", compression_opts=1)
-                    else:
-                        data.create_dataset(key, data=stored)
-        os.replace(tmp_name, path)
-    except BaseException:
-        if os.path.exists(tmp_name):
-            os.unlink(tmp_name)
-        raise
+                    data.create_dataset(key, data=stored)
     return content_hash
 
 

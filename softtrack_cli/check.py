@@ -27,15 +27,14 @@ from __future__ import annotations
 import fnmatch
 import json
 import math
-import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .artifacts import atomic_target
 from .config import CheckSection
 from .errors import ArtifactError, InputError, SofttrackError
 
@@ -341,8 +340,8 @@ def relative_change(old: np.ndarray, new: np.ndarray) -> float:
     finite = np.isfinite(old) & np.isfinite(new)
     if np.any(~same & ~finite):
         return math.inf
-    diff = np.where(finite, np.where(finite, new, 0.0) - np.where(finite, old, 0.0), 0.0)
     ref = np.where(finite, old, 0.0)
+    diff = np.where(finite, new, 0.0) - ref  # non-finite entries matched above: no change
     if not np.any(diff):
         return 0.0
     if not np.any(ref):
@@ -461,13 +460,7 @@ def accept(regenerated_dir: Path, committed_dir: Path, names: Sequence[str] = CH
     written = []
     for name in names:
         target = committed_dir / name
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=committed_dir)
-        os.close(fd)
-        try:
+        with atomic_target(target) as tmp:
             shutil.copyfile(Path(regenerated_dir) / name, tmp)
-            os.replace(tmp, target)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
         written.append(target)
     return written

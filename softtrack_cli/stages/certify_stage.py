@@ -121,7 +121,7 @@ def compute(ctx: StageContext) -> StageOutput:
                "verdict": decision.level}
 
     def write_yaml() -> Path:
-        from .synth_stages import write_text_atomic
+        from ..artifacts import write_text_atomic
 
         path = ctx.out_dir / "certificate.yaml"
         write_text_atomic(path, _yaml(record))

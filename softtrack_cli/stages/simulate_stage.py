@@ -103,7 +103,7 @@ def compute(ctx: StageContext) -> StageOutput:
         import yaml
 
         from ..plots import plot_scenario
-        from .synth_stages import write_text_atomic
+        from ..artifacts import write_text_atomic
 
         for name, (res, base, sc) in results.items():
             plot_scenario(ctx.out_dir / f"simulate_{name}.png", res, base, sc.wanted, names, mech.cable_names, limits)

@@ -10,14 +10,13 @@ Python (``yaml.safe_load``/``json.load``) or MATLAB (``jsondecode(fileread(...))
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .. import __version__
+from ..artifacts import write_text_atomic
 from ..lmi.loop import LoopDesign
 from . import Stage, StageContext, StageOutput, register
 
@@ -196,19 +195,6 @@ def compute_controller(ctx: StageContext) -> StageOutput:
 
     return StageOutput(payload=payload, summary=summary, side_files=[write_gains],
                        timings={"solve_s": float(design.solve_time_s)})
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write a text file through a temporary file and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def loop_from_artifacts(reduce_art, observer_art, controller_art) -> LoopDesign:
