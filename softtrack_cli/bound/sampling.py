@@ -32,6 +32,7 @@ from itertools import product
 
 import numpy as np
 
+from ..fem.types import TensionLimits
 from ..simulate.plant import ParameterError
 
 #: At most this many corners are simulated by default: all 2^m corners up to m = 6 cables;
@@ -76,7 +77,7 @@ def _vector(value, name: str, m: int | None = None) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class TensionBox:
+class TensionBox(TensionLimits):
     """The admissible cable tensions and the pretension (method.md §4, §8).
 
     Parameters
@@ -123,21 +124,6 @@ class TensionBox:
         for name, value in (("tension_min", lo), ("tension_max", hi), ("pretension", l0)):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
-
-    @property
-    def m(self) -> int:
-        """Number of cables."""
-        return self.pretension.size
-
-    @property
-    def u_min(self) -> np.ndarray:
-        """Lowest input ``λ_min − λ0`` (≤ 0), (m,) N."""
-        return self.tension_min - self.pretension
-
-    @property
-    def u_max(self) -> np.ndarray:
-        """Highest input ``λ_max − λ0`` (≥ 0), (m,) N."""
-        return self.tension_max - self.pretension
 
     def contains(self, inputs: np.ndarray) -> bool:
         """True when ``λ0 + u`` lies in the box for every sample of ``inputs`` (…, m, …)."""

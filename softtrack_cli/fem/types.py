@@ -8,6 +8,31 @@ import numpy as np
 import scipy.sparse as sp
 
 
+class TensionLimits:
+    """What follows from per-cable tensions ``pretension``, ``tension_min``, ``tension_max``
+    ((m,) float arrays, N, set by the class that uses this): the input range of ``u = λ − λ0``.
+
+    Shared by the workspace sampling (``bound.sampling.TensionBox``) and the simulated
+    actuators (``simulate.closed_loop.ActuatorLimits``), which validate their tensions each
+    in their own terms.
+    """
+
+    @property
+    def m(self) -> int:
+        """Number of cables."""
+        return self.pretension.size
+
+    @property
+    def u_min(self) -> np.ndarray:
+        """Lowest input ``λ_min − λ0`` (≤ 0), (m,) N."""
+        return self.tension_min - self.pretension
+
+    @property
+    def u_max(self) -> np.ndarray:
+        """Highest input ``λ_max − λ0`` (≥ 0), (m,) N."""
+        return self.tension_max - self.pretension
+
+
 @dataclass(frozen=True)
 class MechanicalModel:
     """The linearised second-order model ``M q'' + D q' + K q = Hᵀ u`` on the free DOFs.

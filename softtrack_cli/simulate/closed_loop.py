@@ -68,7 +68,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import ConfigError, InputError
-from ..fem.types import MechanicalModel
+from ..fem.types import MechanicalModel, TensionLimits
 from ..lmi.loop import LoopDesign
 from ..reduction.types import ReducedModel
 
@@ -126,7 +126,7 @@ def _vector(value, m: int, name: str) -> np.ndarray:
 # Actuator limits and the external force
 # ----------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class ActuatorLimits:
+class ActuatorLimits(TensionLimits):
     """Cable tensions ``λ = λ0 + u`` within ``[λ_min, λ_max]`` (method.md §4, §8).
 
     Attributes
@@ -169,21 +169,6 @@ class ActuatorLimits:
         object.__setattr__(obj, "tension_min", np.full(m, -np.inf))
         object.__setattr__(obj, "tension_max", np.full(m, np.inf))
         return obj
-
-    @property
-    def m(self) -> int:
-        """Number of cables."""
-        return self.pretension.size
-
-    @property
-    def u_min(self) -> np.ndarray:
-        """``λ_min − λ0``, (m,) N."""
-        return self.tension_min - self.pretension
-
-    @property
-    def u_max(self) -> np.ndarray:
-        """``λ_max − λ0``, (m,) N."""
-        return self.tension_max - self.pretension
 
     def clip(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Applied input and saturation flags of a command ``u`` (m,) N.
