@@ -5,9 +5,11 @@ stages (``softtrack run --until reduce``, cached in ``--cache``), then for the o
 and the controller LMI (33'') (method.md §5, §6) prints
 
 - the LMI sizes: rows of each PSD block, scalar decision variables;
-- per solver: cvxpy's compile time, the solver's time, the total, the status;
-- which solver "auto" picks (softtrack_cli.lmi.sdp.pick_solver), and the whole design
-  (checks, LMI, float64 + Rump re-checks) with "auto".
+- per solver: cvxpy's compile time, the solver's time, the total, the status; for the
+  controller also the structured solver (softtrack_cli.lmi.structured: its set-up of G and h
+  in place of a compile, CVXOPT's own time, the iterations);
+- which solver "auto" picks (the structured solver for (33''), sdp.pick_solver for the
+  observer), and the whole designs (checks, LMI, float64 + Rump re-checks) with "auto".
 
 The LMIs are timed as they are (an LMI of a model the design refuses may end "infeasible";
 its time is still the time of that size). Where the trunk cannot give a reduced model at an
@@ -19,12 +21,13 @@ r to be a multiple of p_t = 4: at r = 6 and 26 the "plant" reference model is us
 Targets (issue 5): r = 6 each stage < 5 s; r = 26 both stages < 60 s; r = 16 fast.
 
     PYTHONPATH=.:tests /work/venv/bin/python bench/bench_synth.py [--orders 6 16 26]
-        [--solvers clarabel cvxopt scs] [--cache /tmp/softtrack_bench_synth] [--all]
+        [--solvers clarabel cvxopt structured scs] [--cache /tmp/softtrack_bench_synth] [--all]
 
 Clarabel is skipped above ``--clarabel-max-rows`` (default 80) rows unless ``--all``: it
 took 80–115 s per solve at 76 rows and grows with rows⁶. SCS is capped at 5000 iterations.
-The whole designs run up to ``--design-max-rows`` (80). About 7 minutes in all, 5 of them the
-one CVXOPT solve of the 116-row controller LMI at r = 26.
+The whole designs run up to ``--design-max-rows`` (200). With ``--solvers structured`` the
+run takes a minute or two; CVXOPT through cvxpy on the 116-row controller LMI at r = 26 alone
+takes about 5 minutes.
 """
 
 from __future__ import annotations
@@ -138,13 +141,31 @@ def time_solver(build, solver: str) -> str:
     return f"{solver:9s} compile {fmt(comp)} s  solver {fmt(solve_t)} s  total {total:8.2f} s  {status}"
 
 
+def time_structured(model, ref) -> str:
+    """(33'') through softtrack_cli.lmi.structured: set-up (G, h) and CVXOPT's own time."""
+    loop = ctl.loop_matrices(model.A, model.B, model.C_t, ref)
+    mu0 = max(float(np.linalg.norm(loop.C_tilde, 2)) ** 2, 1.0)
+    t0 = time.perf_counter()
+    try:
+        _, rep = ctl._solve_structured(loop, ctl.input_basis(model.B), ctl.DECAY_RATE,
+                                       ctl.GAIN_BOUND, 0.0, dict(ctl.OBJECTIVE_WEIGHTS),
+                                       ctl.LMI_MARGIN, mu0, ctl.CONDITION_BOUND, None, "(33')")
+        status, comp, solve_t, its = rep.status, rep.compile_time_s, rep.solver_time_s, rep.iterations
+    except (sdp.InfeasibleLMIError, sdp.InaccurateSolveError) as exc:
+        status, comp, solve_t, its = exc.status, None, None, None
+    total = time.perf_counter() - t0
+    fmt = lambda v: f"{v:8.2f}" if isinstance(v, (int, float)) else "       –"  # noqa: E731
+    return (f"{'structured':9s} set-up  {fmt(comp)} s  solver {fmt(solve_t)} s  total {total:8.2f} s  "
+            f"{status} ({its} iterations)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--orders", type=int, nargs="+", default=[6, 16, 26])
-    ap.add_argument("--solvers", nargs="+", default=["clarabel", "cvxopt", "scs"])
+    ap.add_argument("--solvers", nargs="+", default=["clarabel", "cvxopt", "structured", "scs"])
     ap.add_argument("--cache", type=Path, default=Path("/tmp/softtrack_bench_synth"))
     ap.add_argument("--clarabel-max-rows", type=int, default=80)
-    ap.add_argument("--design-max-rows", type=int, default=80)
+    ap.add_argument("--design-max-rows", type=int, default=200)
     ap.add_argument("--all", action="store_true",
                     help="run Clarabel and the whole designs at every size")
     args = ap.parse_args()
@@ -167,9 +188,15 @@ def main() -> None:
                              ("synth-controller (33'')", lambda: controller_problem(model, ref))):
             prob, n_var = build()
             rows = psd_rows(prob)
+            picks = ("structured → " if stage.startswith("synth-controller") else "") + \
+                " → ".join(sdp.pick_solver(max(rows)))
             print(f"  {stage} on the {source}: PSD blocks {rows} rows, {n_var} scalar variables; "
-                  f"auto picks {' → '.join(sdp.pick_solver(max(rows)))}")
+                  f"auto picks {picks}")
             for solver in args.solvers:
+                if solver == "structured":
+                    if stage.startswith("synth-controller"):
+                        print("    " + time_structured(model, ref), flush=True)
+                    continue
                 if solver == "clarabel" and max(rows) > args.clarabel_max_rows and not args.all:
                     print(f"    {solver:9s} skipped (> {args.clarabel_max_rows} rows; --all)")
                     continue

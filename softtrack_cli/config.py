@@ -417,6 +417,8 @@ class BoundSection(_Section):
 # --------------------------------------------------------------------------------------
 
 LMISolver = Literal["auto", "clarabel", "scs", "cvxopt"]
+#: The controller also offers the structured solver of lmi/structured.py for (33'').
+ControllerSolver = Literal["auto", "clarabel", "scs", "cvxopt", "structured"]
 
 
 class ObserverSection(_Section):
@@ -472,7 +474,10 @@ class ControllerSection(_Section):
         description="x̄ of t I ⪯ X_t ⪯ x̄ t I: the optimum of (33') is not attained without it and sits on it (lmi/controller.py)",
     )
     margin: float = Field(1e-6, gt=0, lt=1, description="strict LMI margin")
-    solver: LMISolver = Field("auto", description="SDP solver through cvxpy; 'auto' picks by LMI size (sdp.pick_solver)")
+    solver: ControllerSolver = Field(
+        "auto",
+        description="SDP solver of (33''): 'auto' = 'structured' (CVXOPT with the Kronecker Schur complement, lmi/structured.py; cvxpy's path if it fails), or one through cvxpy",
+    )
 
 
 # --------------------------------------------------------------------------------------

@@ -112,7 +112,7 @@ def test_a_real_solver_stopped_early_is_refused(model):
 @pytest.fixture(scope="module")
 def controllers(model):
     ref = decoupled_reference(model)
-    return {s: design_controller(model, ref, solver=s) for s in ("cvxopt", "clarabel")}
+    return {s: design_controller(model, ref, solver=s) for s in ("cvxopt", "clarabel", "structured")}
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +120,7 @@ def observers(model):
     return {s: design_observer(model, alpha_o=0.15, solver=s) for s in ("cvxopt", "clarabel")}
 
 
-@pytest.mark.parametrize("solver", ["cvxopt", "clarabel"])
+@pytest.mark.parametrize("solver", ["cvxopt", "clarabel", "structured"])
 def test_controller_by_each_solver_is_reverified(controllers, solver):
     d = controllers[solver]
     assert d.solver == solver and d.status == "optimal" and d.verified
@@ -132,11 +132,12 @@ def test_controller_by_each_solver_is_reverified(controllers, solver):
 
 
 def test_controller_solvers_agree_on_the_squared_gains(controllers):
-    """Both reach the same optimum of Σ μβ (CVXOPT stops at a relative gap of 1e-3)."""
-    a, b = controllers["cvxopt"], controllers["clarabel"]
-    ga = a.mu * (a.beta_t + a.gamma_t + a.omega_t)
-    gb = b.mu * (b.beta_t + b.gamma_t + b.omega_t)
-    assert abs(ga - gb) <= 1e-2 * gb
+    """All three reach the same optimum of Σ μβ (CVXOPT through cvxpy stops at a relative gap
+    of 1e-3, the structured solver at 1e-6)."""
+    squared = {k: d.mu * (d.beta_t + d.gamma_t + d.omega_t) for k, d in controllers.items()}
+    ref = squared["structured"]
+    for key, value in squared.items():
+        assert abs(value - ref) <= 1e-2 * ref, (key, value, ref)
 
 
 def test_controller_margins_hold_at_the_stored_normalisation(controllers):
@@ -168,7 +169,7 @@ def test_same_inputs_same_gains_with_auto(model):
     ref = decoupled_reference(model)
     d1 = design_controller(model, ref)
     d2 = design_controller(model, ref)
-    assert d1.solver == sdp.pick_solver(d1.info["lmi_rows"])[0]
+    assert d1.solver == sdp.STRUCTURED                 # "auto" for (33'') at every size
     assert np.array_equal(d1.K_c, d2.K_c)
 
 

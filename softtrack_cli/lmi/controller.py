@@ -613,26 +613,50 @@ def design_controller(
         mu0 = None
         build = lambda mu_design: _literal_problem(cp, loop, R_u, alpha_c, kappa_c, w,  # noqa: E731
                                                    delta, literal_beta)
-    prob, var, M, Gb = build(mu0)
+    use_structured = structure == "full" and _wants_structured(solver, loop, rho_u)
+    if use_structured:
+        prob = var = M = Gb = None
+    else:
+        prob, var, M, Gb = build(mu0)
     total_time = 0.0
     solves: list[dict] = []
     attempt = 0
     while attempt < len(MARGIN_RETRY_FACTORS):
-        delta.value = margin * MARGIN_RETRY_FACTORS[attempt]
-        report(f"controller: solving LMI {name}, {M.shape[0]} rows, margin {delta.value:.1e}",
+        delta_value = margin * MARGIN_RETRY_FACTORS[attempt]
+        delta.value = delta_value
+        rows = _lmi_rows(loop, rho_u) if use_structured else int(M.shape[0])
+        report(f"controller: solving LMI {name}, {rows} rows, margin {delta_value:.1e}",
                0.1 + 0.8 * attempt / len(MARGIN_RETRY_FACTORS))
-        rep = _solve_or_explain(prob, solver, solver_options, name, structure, alpha_c,
-                                kappa_c, rho_u)
+        if use_structured:
+            try:
+                var, rep = _solve_structured(loop, R_u, alpha_c, kappa_c, rho_u, w, delta_value,
+                                             mu0, condition_bound, solver_options, name)
+            except sdp.InaccurateSolveError as exc:
+                if solver != sdp.AUTO:
+                    raise
+                # "auto": the generic path through cvxpy, as for any other LMI
+                use_structured = False
+                prob, var, M, Gb = build(mu0)
+                failed = f"structured: {exc.status}"
+                rep = _solve_or_explain(prob, solver, solver_options, name, structure, alpha_c,
+                                        kappa_c, rho_u)
+                rep = sdp.SolveReport(rep.solver, rep.status, rep.objective, rep.wall_time_s,
+                                      rep.options, rep.compile_time_s, rep.solver_time_s,
+                                      rep.iterations, (failed,) + tuple(rep.fallbacks))
+        else:
+            rep = _solve_or_explain(prob, solver, solver_options, name, structure, alpha_c,
+                                    kappa_c, rho_u)
+        if not use_structured:
+            sdp.assert_symmetric_value(M, f"controller LMI {name}")
+            sdp.assert_symmetric_value(Gb, "controller gain bound")
         total_time += rep.wall_time_s
-        solves.append(_solve_record(rep, float(delta.value)))
-        sdp.assert_symmetric_value(M, f"controller LMI {name}")
-        sdp.assert_symmetric_value(Gb, "controller gain bound")
-        values = _values(var, structure, float(delta.value), literal_beta)
+        solves.append(_solve_record(rep, delta_value))
+        values = _values(var, structure, delta_value, literal_beta)
         design = _assemble(
             loop=loop, structure=structure, name=name, alpha_c=alpha_c, kappa_c=kappa_c,
             rho_u=rho_u, R_u=R_u, N_ff=N_ff, uncertainty=uncertainty, w=w,
-            margin=float(delta.value), rc=rc, rep=rep, total_time=total_time, r=r,
-            rows=int(M.shape[0]), solves=solves, **values)
+            margin=delta_value, rc=rc, rep=rep, total_time=total_time, r=r,
+            rows=rows, solves=solves, **values)
         if design.verified:
             break
         attempt += 1
@@ -697,6 +721,117 @@ def _full_problem(cp, loop: LoopMatrices, R_u, alpha_c, kappa_c, rho_u, w, delta
     prob = cp.Problem(cp.Minimize(objective), cons)
     var = dict(X=X, Y=Y, t=t, b_beta=b_beta, b_omega=b_omega, b_gamma=b_gamma, mu=mu)
     return prob, var, M, Gb
+
+
+def _lmi_rows(loop: LoopMatrices, rho_u: float) -> int:
+    """Rows of (33''): ``2 n_z + p_t`` (``+ m`` with the effort penalty)."""
+    nz, m = loop.B_bar.shape
+    return 2 * nz + loop.C_tilde.shape[0] + (m if rho_u > 0 else 0)
+
+
+def _wants_structured(solver: str, loop: LoopMatrices, rho_u: float) -> bool:
+    """Whether (33'') goes to the structured solver (:mod:`~softtrack_cli.lmi.structured`).
+
+    Asked for by name, or with ``"auto"`` at every size: it is CVXOPT's interior-point method
+    with the Schur complement formed from the Kronecker structure of (33''), and it reaches the
+    optimum to a relative gap of 1e-6 (bench/bench_synth.py on the trunk: r = 16 in 3 s
+    against 12.8 s for CVXOPT through cvxpy and 80–115 s for Clarabel; r = 6 in well under a
+    second against 4.8 s for Clarabel). One method at every order also keeps the gains from
+    depending on which solver a size picked: the optimum of (33'') is nearly flat, and
+    Clarabel, CVXOPT at a gap of 1e-3 and this solver stop at different near-optimal points.
+    ``"auto"`` falls back to the cvxpy path (:func:`~softtrack_cli.lmi.sdp.solve`) when it
+    does not end "optimal".
+    """
+    key = str(solver).lower()
+    return key in (sdp.STRUCTURED, sdp.AUTO)
+
+
+class _Solved:
+    """A solved value with cvxpy's ``.value`` interface (for :func:`_values`)."""
+
+    def __init__(self, value) -> None:
+        self.value = value
+
+
+def _structured_problem(loop: LoopMatrices, R_u, alpha_c, kappa_c, rho_u, w, delta, mu_design,
+                        condition_bound: float):
+    """(33'') and its side constraints (:func:`_full_problem`) as a :class:`StructuredLMI`.
+
+    The same problem, term by term: ``−(33'') − δ t I ⪰ 0``, ``−(gain bound) − δ t I ⪰ 0``,
+    ``X_t − t I ⪰ 0``, ``x̄ t I − X_t ⪰ 0``, and the epigraphs ``[[s_k, 1], [1, b_k]] ⪰ 0``
+    (``s_k ≥ 1/b_k``) of the objective ``Σ_k c_k s_k + (Σ_k c_k) δ s_t``.
+    """
+    from .structured import StructuredLMI
+
+    nz, m = loop.B_bar.shape
+    pt = loop.C_tilde.shape[0]
+    sizes = [nz, nz, pt] + ([m] if rho_u > 0 else [])
+    N = sum(sizes)
+    starts = np.cumsum([0] + sizes)
+    E = [np.eye(N)[:, starts[k]:starts[k + 1]] for k in range(len(sizes))]
+    mu = float(mu_design)
+    pr = StructuredLMI()
+    X = pr.variable("X", (nz, nz), symmetric=True)
+    Y = pr.variable("Y", (m, nz))
+    t = pr.scalar("t")
+    b = {k: pr.scalar(k) for k in ("b_beta", "b_omega", "b_gamma")}
+    main = pr.block("(33'')", N)
+    main.add(X, 0.5 * (1.0 - alpha_c) * E[0], E[0])
+    main.add(X, -E[1] @ loop.A_c, E[0])
+    main.add(Y, E[1] @ loop.B_bar, E[0])
+    main.add(X, 0.5 * E[1], E[1])
+    main.add(X, -E[2] @ loop.C_tilde, E[0])
+    outer = {"b_beta": _sym(loop.B_bar @ loop.B_bar.T), "b_omega": _sym(loop.B_s @ loop.B_s.T),
+             "b_gamma": _sym(loop.B_eps @ loop.B_eps.T)}
+    for key, G in outer.items():
+        main.add_scalar(b[key], -_sym(E[1] @ G @ E[1].T))
+    main.add_constant(mu * E[2] @ E[2].T)
+    if rho_u > 0:
+        main.add(Y, -float(rho_u) * E[3], E[0])
+        main.add_constant(mu * E[3] @ E[3].T)
+    main.add_scalar(t, -float(delta) * np.eye(N))
+    Eg = [np.eye(nz + m)[:, :nz], np.eye(nz + m)[:, nz:]]
+    gain = pr.block("gain bound", nz + m)
+    gain.add(X, 0.5 * float(kappa_c) * Eg[0], Eg[0])
+    gain.add(Y, -Eg[1] @ R_u, Eg[0])
+    gain.add_scalar(t, Eg[1] @ Eg[1].T - float(delta) * np.eye(nz + m))
+    lower = pr.block("X_t ⪰ t I", nz)
+    lower.add(X, 0.5 * np.eye(nz), np.eye(nz))
+    lower.add_scalar(t, -np.eye(nz))
+    upper = pr.block("X_t ⪯ x̄ t I", nz)
+    upper.add(X, -0.5 * np.eye(nz), np.eye(nz))
+    upper.add_scalar(t, float(condition_bound) * np.eye(nz))
+    e1, e2 = np.diag([1.0, 0.0]), np.diag([0.0, 1.0])
+    weights = {}
+    w_sum = w["beta"] + w["gamma"] + w["omega"]
+    for key, var, c_k in (("beta", b["b_beta"], w["beta"]), ("omega", b["b_omega"], w["omega"]),
+                          ("gamma", b["b_gamma"], w["gamma"]), ("level", t, w_sum * float(delta))):
+        s_k = pr.scalar(f"s_{key}")
+        epi = pr.block(f"s_{key} ≥ 1/{var.name}", 2)
+        epi.add_constant(np.array([[0.0, 1.0], [1.0, 0.0]]))
+        epi.add_scalar(s_k, e1)
+        epi.add_scalar(var, e2)
+        weights[s_k] = c_k
+    pr.minimise(weights)
+    return pr
+
+
+def _solve_structured(loop, R_u, alpha_c, kappa_c, rho_u, w, delta, mu0, condition_bound,
+                      solver_options, name):
+    """Solve (33'') with :func:`softtrack_cli.lmi.structured.solve`; values as cvxpy's."""
+    from . import structured
+
+    pr = _structured_problem(loop, R_u, alpha_c, kappa_c, rho_u, w, delta, mu0, condition_bound)
+    opts = dict((solver_options or {}).get(sdp.STRUCTURED, solver_options or {}))
+    opts = {k: v for k, v in opts.items() if k not in sdp.SOLVERS and k != sdp.STRUCTURED}
+    what = f"controller LMI {name} at α_c = {alpha_c:g}"
+    sol = structured.solve(pr, opts)
+    rep = sdp.structured_report(sol, what, opts)
+    vals = sol.values
+    var = {"X": _Solved(vals["X"]), "Y": _Solved(vals["Y"]), "mu": float(mu0)}
+    for key in ("t", "b_beta", "b_omega", "b_gamma"):
+        var[key] = _Solved(float(vals[key][0, 0]))
+    return var, rep
 
 
 def _literal_problem(cp, loop: LoopMatrices, R_u, alpha_c, kappa_c, w, delta, literal_beta):

@@ -34,20 +34,25 @@ SOLVERS: dict[str, str] = {"clarabel": "CLARABEL", "scs": "SCS", "cvxopt": "CVXO
 #: The config value that lets :func:`pick_solver` choose by the size of the LMI.
 AUTO = "auto"
 
+#: CVXOPT's interior-point method with softtrack's own Schur complement, formed from the
+#: Kronecker structure of LMIs in matrix variables (:mod:`softtrack_cli.lmi.structured`);
+#: offered for the controller LMI (33''), where "auto" takes it above
+#: :data:`CLARABEL_MAX_ROWS` rows.
+STRUCTURED = "structured"
+
 #: Solver used when none is asked for: chosen by size (:func:`pick_solver`).
 DEFAULT_SOLVER = AUTO
 
-#: Largest PSD block (rows) up to which "auto" tries Clarabel first, CVXOPT beyond.
-#: Measured (bench/bench_synth.py, 2 shared cores): at 22 rows (trunk observer (29), r = 6)
-#: Clarabel 0.17 s, CVXOPT 0.10 s; at 36 rows (trunk controller (33''), r = 6) Clarabel 4.8 s,
-#: CVXOPT 0.5 s; at 52 rows (trunk observer, r = 16) Clarabel 2.5 s, CVXOPT 0.9 s; at 76 rows
-#: (trunk controller, r = 16) Clarabel 80–115 s, CVXOPT 12 s. Clarabel's KKT system holds the
-#: n(n+1)/2-square scaling block of each PSD cone (2926² at 76 rows); CVXOPT factors the Schur
-#: complement in the scalar variables (~800 at r = 16). Up to 40 rows Clarabel is kept: it
-#: takes seconds at most there, and on the controller LMI, whose optimum is nearly unattained
-#: (controller.py), the two solvers stop at different near-optimal points; Clarabel's are the
-#: designs the closed-loop tests validate (CVXOPT's beam design, 38 rows, left a static tip
-#: error of 8e-8 m after the 6 s hold of test_closed_loop, against 5e-8 m required).
+#: Largest PSD block (rows) up to which "auto" tries Clarabel first, CVXOPT beyond (the LMIs
+#: that go through cvxpy: the observer's (29), and the controller's when the structured
+#: solver fails or the literal (33) is asked for; "auto" solves (33'') with
+#: :data:`STRUCTURED`). Measured (bench/bench_synth.py, 2 shared cores): at 22 rows (trunk
+#: observer (29), r = 6) Clarabel 0.17 s, CVXOPT 0.10 s; at 36 rows (trunk controller (33''),
+#: r = 6) Clarabel 4.8 s, CVXOPT 0.5 s; at 52 rows (trunk observer, r = 16) Clarabel 2.5 s,
+#: CVXOPT 0.9 s; at 76 rows (trunk controller, r = 16) Clarabel 80–115 s, CVXOPT 12 s.
+#: Clarabel's KKT system holds the n(n+1)/2-square scaling block of each PSD cone (2926² at
+#: 76 rows); CVXOPT factors the Schur complement in the scalar variables (~800 at r = 16).
+#: Up to 40 rows Clarabel is kept: it takes seconds at most there and is the more accurate.
 CLARABEL_MAX_ROWS = 40
 
 #: Options passed to each solver unless the caller overrides them. Clarabel's defaults
@@ -176,6 +181,9 @@ def check_solver(solver: str) -> str:
         for name in ("clarabel", "cvxopt"):
             check_solver(name)
         return AUTO
+    if key == STRUCTURED:
+        check_solver("cvxopt")
+        return STRUCTURED
     if key not in SOLVERS:
         raise ConfigError(
             f"unknown LMI solver {solver!r}; use one of {sorted(SOLVERS) + [AUTO]}"
@@ -229,6 +237,9 @@ def solve(
     import cvxpy as cp
 
     name = check_solver(solver)
+    if name == STRUCTURED:
+        raise ConfigError(f"{what}: solver 'structured' is offered for the controller LMI (33'') "
+                          "with structure 'full' only; use 'auto', 'cvxopt' or 'clarabel'")
     if name == AUTO:
         return _solve_auto(problem, options=options, what=what)
     key = str(solver).lower()
@@ -268,6 +279,35 @@ def solve(
         "margin, or rescale the model.",
         status=str(status),
     )
+
+
+def structured_report(solution: Any, what: str, options: dict[str, Any]) -> SolveReport:
+    """A :class:`SolveReport` for a :func:`softtrack_cli.lmi.structured.solve` solution, with
+    the same strict reading of the status as :func:`solve`.
+
+    Raises
+    ------
+    InfeasibleLMIError
+        CVXOPT's ``"primal infeasible"`` (a certificate that the LMI has no solution).
+    InaccurateSolveError
+        Any other status than ``"optimal"`` (``"unknown"``: iteration limit or a step that
+        could not be computed; ``"dual infeasible"``: unbounded).
+    """
+    status = solution.status
+    figures = (f"relative gap {solution.relative_gap:.2e}, primal/dual infeasibility "
+               f"{solution.primal_infeasibility:.2e}/{solution.dual_infeasibility:.2e} after "
+               f"{solution.iterations} iterations")
+    if status == "primal infeasible":
+        raise InfeasibleLMIError(f"{what}: infeasible (solver 'structured')", status="infeasible")
+    if status != "optimal":
+        mapped = {"dual infeasible": "unbounded", "unknown": "optimal_inaccurate"}.get(status, status)
+        raise InaccurateSolveError(
+            f"{what}: solver 'structured' ended with status {status!r} ({figures}); only "
+            "'optimal' is accepted", status=mapped)
+    return SolveReport(STRUCTURED, "optimal", float(solution.objective),
+                       solution.setup_time_s + solution.solve_time_s, dict(options),
+                       compile_time_s=solution.setup_time_s, solver_time_s=solution.solve_time_s,
+                       iterations=solution.iterations)
 
 
 def _stats(problem: Any) -> dict[str, Any]:
