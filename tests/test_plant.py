@@ -208,8 +208,36 @@ def test_period_map_is_the_step_and_linear(model, plant):
     assert PlantState.from_vector(z, n).k == 2
 
 
+@pytest.mark.parametrize("rayleigh", [True, False])
+def test_substep_satisfies_the_generalised_alpha_equations(model, rayleigh):
+    """One substep from an arbitrary (v, q, ã) under a held u: the Newmark updates and the
+    α-weighted balance M a_{n+1−α_m} + D v_{n+1−α_f} + K q_{n+1−α_f} = Hᵀu hold to rounding,
+    for the one-product Rayleigh substep (module notes of plant.py) and the general one."""
+    M, D, K, H, *_ = model
+    n = M.shape[0]
+    ray = rayleigh_for(0.07, 4.0, 12.0) if rayleigh else None
+    plant = AccuratePlant(M, D, K, H, H_STEP, substeps=1, backend="splu", rayleigh=ray)
+    assert plant.uses_rayleigh == rayleigh
+    rng = np.random.default_rng(1)
+    s0 = PlantState(v=rng.standard_normal((n, 3)), q=1e-3 * rng.standard_normal((n, 3)),
+                    a_free=10 * rng.standard_normal((n, 3)))
+    U = rng.standard_normal((2, 3))
+    s1 = plant.step(s0, U)
+    Z = np.linalg.solve(M.toarray(), H.T)  # the held input's acceleration M⁻¹Hᵀ
+    a0, a1 = s0.a_free + Z @ U, s1.a_free + Z @ U
+    am, af, g, b, dt = plant.alpha_m, plant.alpha_f, plant.gamma, plant.beta, plant.dt
+    q1 = s0.q + dt * s0.v + dt * dt * ((0.5 - b) * a0 + b * a1)
+    v1 = s0.v + dt * ((1 - g) * a0 + g * a1)
+    assert np.abs(s1.q - q1).max() <= 1e-14 * np.abs(q1).max()
+    assert np.abs(s1.v - v1).max() <= 1e-14 * np.abs(v1).max()
+    terms = [M @ ((1 - am) * a1 + am * a0), D @ ((1 - af) * s1.v + af * s0.v),
+             K @ ((1 - af) * s1.q + af * s0.q), -(H.T @ U)]
+    # a backward-stable solve with S_α leaves ~ε‖S_α‖‖a‖; measured 2e-13 (cond(K) = 1e8 here)
+    assert np.abs(sum(terms)).max() <= 1e-11 * max(np.abs(t).max() for t in terms)
+
+
 def test_rayleigh_shortcut_is_the_same_integrator(model):
-    """With D = a_M M + a_K K declared, two sparse products per substep give the same states."""
+    """With D = a_M M + a_K K declared, one sparse product per substep gives the same states."""
     M, D, K, H, Phi, omega, zeta = model
     a_M, a_K = rayleigh_for(0.07, 4.0, 12.0)
     fast = AccuratePlant(M, D, K, H, H_STEP, backend="splu", rayleigh=(a_M, a_K))

@@ -49,7 +49,11 @@ only pull, so a cable can sit at ``λ_min`` or ``λ_max`` for a long time. Two p
 Plants. :class:`FullOrderPlant` is the robot: the accurate generalised-α integration of the
 full M, D, K (default, :class:`~softtrack_cli.simulate.plant.AccuratePlant`) or the paper's
 backward-Euler descriptor model (option); an external force ``f = L_f F`` (``L_f`` (n, 3),
-``F`` (3,) N) enters exactly like ``Hᵀu``, as three extra input columns ``[H; L_fᵀ]``.
+``F`` (3,) N) enters exactly like ``Hᵀu``, as extra input columns ``[H; (L_f B_F)ᵀ]``. ``B_F``
+(3, q) is an orthonormal basis of the force directions the plant will be pushed along
+(:func:`force_directions`; all three by default): a force ``F = B_F c`` in that span enters
+as ``c = B_Fᵀ F``, so a run whose pushes all share one direction needs one load column, not
+three (the same nodal forces ``L_f F``).
 :class:`ImpulseResponsePlant` is the same full-order plant started at rest, run as the
 convolution with its sampled impulse responses (computed once by the stepper, every mode
 kept, truncated when their energy has decayed to ``IMPULSE_TOL²``): one period then costs a
@@ -109,6 +113,11 @@ IMPULSE_TOL = 1e-9
 #: Default longest impulse response, in periods (200 s at 25 Hz): a 1 % damped 1 Hz mode
 #: decays to 1e-9 in 330 s, beyond this; such a plant is refused, not truncated.
 IMPULSE_MAX_PERIODS = 5000
+
+#: A force lies in a plant's force directions when its part outside their span is at most
+#: this fraction of its norm: rounding of ``B_F B_Fᵀ F`` is ~1e-16, and any real component
+#: outside the span (one the plant would silently drop) is far larger.
+FORCE_SPAN_RTOL = 1e-12
 
 
 def _vector(value, m: int, name: str) -> np.ndarray:
@@ -258,6 +267,67 @@ def region_load(nodes: np.ndarray, free_dofs: np.ndarray, center: np.ndarray,
     return sp.csr_matrix((np.full(len(rows), w), (rows, cols)), shape=(free_dofs.size, 3))
 
 
+def force_directions(forces) -> np.ndarray:
+    """An orthonormal basis ``B_F`` of the span of the forces a run will apply, (3, q).
+
+    Coordinate axes are taken exactly when the forces span the coordinate subspace of the
+    axes they use (one push along y: ``B_F = e_y``, so ``c = F_y`` and the load column is
+    column y of ``L_f``, without rounding); otherwise the right singular vectors of the
+    stacked forces.
+
+    Parameters
+    ----------
+    forces : iterable of (3,) float, N
+        Zero forces are ignored.
+
+    Returns
+    -------
+    (3, q) float, ``q ∈ {0, 1, 2, 3}``
+        ``B_Fᵀ B_F = I``; ``q = 0`` when no force is nonzero.
+    """
+    rows = [_vector(f, 3, "force") for f in forces]
+    F = np.array([f for f in rows if np.any(f)]).reshape(-1, 3)
+    if F.shape[0] == 0:
+        return np.zeros((3, 0))
+    sv = np.linalg.svd(F, compute_uv=False)
+    rank = int(np.sum(sv > FORCE_SPAN_RTOL * sv[0]))
+    axes = np.flatnonzero(np.any(F != 0.0, axis=0))
+    if axes.size == rank:
+        return np.eye(3)[:, axes]
+    return np.linalg.svd(F)[2][:rank].T
+
+
+def force_coordinates(basis: np.ndarray, force: np.ndarray | None, where: str) -> np.ndarray:
+    """``c = B_Fᵀ F`` for a force in the span of ``basis`` (3, q), (q,) N.
+
+    Raises
+    ------
+    InputError
+        ``F`` has a part outside the span: the plant was built without that load direction.
+    """
+    basis = np.asarray(basis, float)
+    if force is None:
+        return np.zeros(basis.shape[1])
+    F = np.asarray(force, float).reshape(-1)
+    c = basis.T @ F
+    outside = np.linalg.norm(F - basis @ c)
+    if outside > FORCE_SPAN_RTOL * np.linalg.norm(F):
+        if basis.shape[1] == 0:
+            raise InputError(f"{where}: this plant was built without a load matrix: pass load= to "
+                             "apply an external force")
+        raise InputError(
+            f"{where}: the force {F.tolist()} N is not in the plant's force directions "
+            f"{np.round(basis.T, 12).tolist()} (part outside {outside:.3g} N); build the plant with "
+            "force_basis=force_directions(all the forces of the run)")
+    return c
+
+
+def _check_push(plant, push) -> None:
+    """A push needs its force in the directions the plant carries (and a load matrix)."""
+    if push is not None:
+        force_coordinates(plant.force_basis, push.force, "push")
+
+
 @dataclass(frozen=True)
 class Push:
     """An external force held on the tip region over a time window.
@@ -306,6 +376,7 @@ class LoopPlant(Protocol):
     p_m: int
     p_t: int
     n_force: int
+    force_basis: np.ndarray  # (3, n_force): the force directions it carries
 
     def initial(self):
         """The rest state."""
@@ -329,7 +400,7 @@ class FullOrderPlant:
     Parameters
     ----------
     stepper : AccuratePlant or DiscreteSystem
-        Built with the input matrix ``[H; L_fᵀ]`` (m + n_force rows).
+        Built with the input matrix ``[H; (L_f B_F)ᵀ]`` (m + n_force rows).
     C_m : (p_m, n) sparse
     C_t : (p_t, n) sparse
     m : int
@@ -337,10 +408,13 @@ class FullOrderPlant:
     W : (2n, r) float or None
         Effective left basis of the reduced model, for ``x_r = Wᵀ x`` (the manifold check).
     kind : {"accurate", "backward-euler"}
+    force_basis : (3, n_force) float or None
+        ``B_F``: the force directions of the load columns (None: the first ``n_force``
+        coordinate axes, i.e. ``I_3`` for a 3-column load).
     """
 
     def __init__(self, stepper, C_m, C_t, m: int, W: np.ndarray | None, kind: str,
-                 M=None, K=None) -> None:
+                 M=None, K=None, force_basis: np.ndarray | None = None) -> None:
         self.stepper = stepper
         self.M = None if M is None else sp.csr_matrix(M)
         self.K = None if K is None else sp.csr_matrix(K)
@@ -350,6 +424,12 @@ class FullOrderPlant:
         self.n = self.C_m.shape[1]
         self.h = float(stepper.h if kind == "accurate" else stepper.model.h)
         self.n_force = int(stepper.m - m)
+        if force_basis is None:
+            force_basis = np.eye(3)[:, :self.n_force]
+        self.force_basis = np.asarray(force_basis, float).reshape(3, -1)
+        if self.force_basis.shape[1] != self.n_force:
+            raise InputError(f"force_basis has {self.force_basis.shape[1]} columns, the plant "
+                             f"{self.n_force} load inputs")
         self.kind = kind
         if W is not None:
             W = np.asarray(W, float)
@@ -359,18 +439,31 @@ class FullOrderPlant:
         self.p_m, self.p_t = self.C_m.shape[0], self.C_t.shape[0]
 
     @staticmethod
-    def _input_matrix(mech: MechanicalModel, load) -> sp.csr_matrix:
+    def _input_matrix(mech: MechanicalModel, load, force_basis) -> tuple[sp.csr_matrix, np.ndarray]:
+        """``[H; (L_f B_F)ᵀ]`` and ``B_F`` (3, q)."""
         if load is None:
-            return sp.csr_matrix(mech.H)
+            if force_basis is not None and np.asarray(force_basis).size:
+                raise InputError("force_basis needs a load matrix (load=)")
+            return sp.csr_matrix(mech.H), np.zeros((3, 0))
         load = sp.csr_matrix(load)
-        if load.shape[0] != mech.n:
-            raise InputError(f"push load matrix has {load.shape[0]} rows, the model has n = {mech.n}")
-        return sp.vstack([sp.csr_matrix(mech.H), load.T], format="csr")
+        if load.shape != (mech.n, 3):
+            raise InputError(f"push load matrix has shape {load.shape}, expected (n, 3) = ({mech.n}, 3)")
+        if force_basis is None:
+            basis = np.eye(3)
+        else:
+            basis = np.asarray(force_basis, float).reshape(3, -1)
+            if not np.allclose(basis.T @ basis, np.eye(basis.shape[1]), rtol=0, atol=FORCE_SPAN_RTOL):
+                raise InputError("force_basis must have orthonormal columns (force_directions)")
+        if basis.shape[1] == 0:
+            return sp.csr_matrix(mech.H), basis
+        columns = load if basis.shape[1] == 3 and np.array_equal(basis, np.eye(3)) else load @ sp.csr_matrix(basis)
+        return sp.vstack([sp.csr_matrix(mech.H), sp.csr_matrix(columns).T], format="csr"), basis
 
     @classmethod
     def accurate(cls, mech: MechanicalModel, h: float, *, substeps: int | None = None,
                  rho_inf: float | None = None, backend: str = "auto", load=None,
-                 W: np.ndarray | None = None) -> "FullOrderPlant":
+                 force_basis: np.ndarray | None = None, W: np.ndarray | None = None,
+                 threads: int | None = None) -> "FullOrderPlant":
         """The accurate plant (method.md §8): generalised-α, ``substeps`` per period, ZOH.
 
         Parameters
@@ -383,29 +476,43 @@ class FullOrderPlant:
         backend : {"auto", "cholmod", "splu"}
         load : (n, 3) sparse or None
             Load matrix of the external force (:func:`point_load`, :func:`region_load`).
+        force_basis : (3, q) float or None
+            ``B_F``, orthonormal: only the load directions ``L_f B_F`` become inputs
+            (:func:`force_directions` of the run's forces). None: all three.
         W : (2n, r) float or None
             Reduced basis for ``x_r = Wᵀ x``.
+        threads : int or None
+            Threads of the stepper (:class:`~softtrack_cli.simulate.plant.AccuratePlant`).
         """
         from .plant import DEFAULT_RHO_INF, DEFAULT_SUBSTEPS, AccuratePlant
 
+        B_in, basis = cls._input_matrix(mech, load, force_basis)
         stepper = AccuratePlant(
-            mech.M, mech.D, mech.K, cls._input_matrix(mech, load), h,
+            mech.M, mech.D, mech.K, B_in, h,
             substeps=DEFAULT_SUBSTEPS if substeps is None else substeps,
             rho_inf=DEFAULT_RHO_INF if rho_inf is None else rho_inf, backend=backend,
-            rayleigh=(mech.rayleigh_mass, mech.rayleigh_stiffness))
-        return cls(stepper, mech.C_m, mech.C_t, mech.m, W, "accurate", M=mech.M, K=mech.K)
+            rayleigh=(mech.rayleigh_mass, mech.rayleigh_stiffness), threads=threads)
+        return cls(stepper, mech.C_m, mech.C_t, mech.m, W, "accurate", M=mech.M, K=mech.K,
+                   force_basis=basis)
 
     @classmethod
     def backward_euler(cls, mech: MechanicalModel, h: float, *, scheme: str = "exact",
-                       backend: str = "auto", load=None,
+                       backend: str = "auto", load=None, force_basis: np.ndarray | None = None,
                        W: np.ndarray | None = None) -> "FullOrderPlant":
         """The design model as the plant: backward Euler at ``h`` (method.md §2; an option)."""
         from ..model.descriptor import DescriptorModel, DiscreteSystem
 
-        model = DescriptorModel(M=mech.M, K=mech.K, D=mech.D, H=cls._input_matrix(mech, load),
+        B_in, basis = cls._input_matrix(mech, load, force_basis)
+        model = DescriptorModel(M=mech.M, K=mech.K, D=mech.D, H=B_in,
                                 C_m=mech.C_m, C_t=mech.C_t, h=h, scheme=scheme)
         return cls(DiscreteSystem(model, backend=backend), mech.C_m, mech.C_t, mech.m, W,
-                   "backward-euler", M=mech.M, K=mech.K)
+                   "backward-euler", M=mech.M, K=mech.K, force_basis=basis)
+
+    def close(self) -> None:
+        """Stop the stepper's worker threads, if it has any."""
+        close = getattr(self.stepper, "close", None)
+        if close is not None:
+            close()
 
     def initial(self):
         """The rest state."""
@@ -415,13 +522,8 @@ class FullOrderPlant:
 
     def _augmented(self, u: np.ndarray, force: np.ndarray | None) -> np.ndarray:
         u = np.asarray(u, float).reshape(-1)
-        if self.n_force == 0:
-            if force is not None and np.any(force):
-                raise InputError("this plant was built without a load matrix: pass load= to "
-                                 "apply an external force")
-            return u[:, None]
-        f = np.zeros(self.n_force) if force is None else np.asarray(force, float).reshape(-1)
-        return np.concatenate([u, f])[:, None]
+        c = force_coordinates(self.force_basis, force, "plant step")
+        return np.concatenate([u, c])[:, None]
 
     def step(self, state, u: np.ndarray, force: np.ndarray | None = None):
         """One control period: ``substeps`` solves with ``S_α`` (accurate) or one with ``S``."""
@@ -457,7 +559,7 @@ class ImpulseResponsePlant:
     The plant is linear and time invariant and every scenario starts at rest, so its outputs
     at the samples are exactly the discrete convolution ::
 
-        y_k = Σ_{j=1}^{k} Y_j w_{k−j},     w = (u, F) ∈ R^{m + n_force},
+        y_k = Σ_{j=1}^{k} Y_j w_{k−j},     w = (u, B_Fᵀ F) ∈ R^{m + n_force},
 
     with the Markov parameters ``Y_j`` of the *full-order* stepper (accurate generalised-α
     with ZOH, or backward Euler): ``Y_j`` are the outputs ``[C_m; C_t; W_rᵀ]`` of the sampled
@@ -474,7 +576,7 @@ class ImpulseResponsePlant:
     """
 
     def __init__(self, markov: np.ndarray, C_m, C_t, m: int, n_force: int, h: float,
-                 kind: str, tail: float) -> None:
+                 kind: str, tail: float, force_basis: np.ndarray | None = None) -> None:
         self.C_m, self.C_t = sp.csr_matrix(C_m), sp.csr_matrix(C_t)
         p_m, p_t = self.C_m.shape[0], self.C_t.shape[0]
         self.markov = np.asarray(markov, float)  # (J, p, n_in)
@@ -485,6 +587,11 @@ class ImpulseResponsePlant:
         self.h = float(h)
         self.kind = kind
         self.tail = float(tail)
+        self.force_basis = (np.eye(3)[:, :self.n_force] if force_basis is None
+                            else np.asarray(force_basis, float).reshape(3, -1))
+        if self.force_basis.shape[1] != self.n_force:
+            raise InputError(f"force_basis has {self.force_basis.shape[1]} columns, the impulse "
+                             f"responses {self.n_force} load inputs")
 
     @property
     def periods(self) -> int:
@@ -555,7 +662,8 @@ class ImpulseResponsePlant:
                 "is the plant undamped? Raise max_periods or simulate with the stepped plant")
         Y = np.stack(markov)
         tail = ratio * float(np.abs(Y).max())
-        return cls(Y, plant.C_m, plant.C_t, plant.m, plant.n_force, plant.h, plant.kind, tail)
+        return cls(Y, plant.C_m, plant.C_t, plant.m, plant.n_force, plant.h, plant.kind, tail,
+                   force_basis=plant.force_basis)
 
     def initial(self) -> np.ndarray:
         """Rest: no past input."""
@@ -566,11 +674,7 @@ class ImpulseResponsePlant:
         new = np.empty_like(state)
         new[1:] = state[:-1]
         new[0, :self.m] = u
-        if self.n_force:
-            new[0, self.m:] = 0.0 if force is None else force
-        elif force is not None and np.any(force):
-            raise InputError("this plant was built without a load matrix: pass load= to apply "
-                             "an external force")
+        new[0, self.m:] = force_coordinates(self.force_basis, force, "plant step")
         return new
 
     def _all(self, state: np.ndarray) -> np.ndarray:
@@ -610,6 +714,7 @@ class ReducedPlant:
         if self.B_f is not None and self.B_f.shape[0] != reduced.r:
             raise InputError(f"force_input must have {reduced.r} rows, got {self.B_f.shape}")
         self.n_force = 0 if self.B_f is None else self.B_f.shape[1]
+        self.force_basis = np.eye(3)[:, :self.n_force]
 
     def initial(self) -> np.ndarray:
         """Rest."""
@@ -824,8 +929,7 @@ def simulate_closed_loop(
     h, r, m, p_t = plant.h, design.r, design.m, design.p_t
     n_o = design.n_observer
     forces = push.series(T, h) if push is not None else np.zeros((T, 3))
-    if push is not None and plant.n_force != 3:
-        raise InputError("a push needs a plant with a 3-column load matrix (load=...)")
+    _check_push(plant, push)
     std, Tmap = _noise_model(plant, noise_std)
     rng = np.random.default_rng(seed)
 
@@ -935,8 +1039,7 @@ def simulate_open_loop(
         raise InputError(f"open-loop inputs must have shape (T, {plant.m}), got {U.shape}")
     T, m = U.shape
     forces = push.series(T, plant.h) if push is not None else np.zeros((T, 3))
-    if push is not None and plant.n_force != 3:
-        raise InputError("a push needs a plant with a 3-column load matrix (load=...)")
+    _check_push(plant, push)
     state = plant.initial()
     y_t = np.empty((T + 1, plant.p_t))
     y_m = np.empty((T + 1, plant.p_m))

@@ -37,12 +37,45 @@ Internal state and sampled state. The internal state is ``(v, q, ã)``, stored a
 ``2n`` entries are the sampled state ``x = (v, q)`` of the descriptor model (48). The map
 over one control period, ``z⁺ = Φ z + Γ u``, is exactly linear (:meth:`AccuratePlant.period_map`,
 :meth:`AccuratePlant.period_operator`, :meth:`AccuratePlant.period_input_matrix`).
+
+One sparse product per substep (Rayleigh damping). With ``D = a_M M + a_K K`` the substep
+matrix is ``S_α = c_M M + c_K K``, ``c_M = (1 − α_m) + (1 − α_f)γΔt a_M``,
+``c_K = (1 − α_f)βΔt² + (1 − α_f)γΔt a_K``. The right-hand side is ``f − M p − K w`` with
+``p = α_m a + a_M v_d``, ``w = q_d + a_K v_d`` (``v_d``, ``q_d`` the predictors above), and
+``M = (S_α − c_K K)/c_M`` turns the solve into ::
+
+    a_{n+1} = S_α⁻¹ (f − K (w − (c_K/c_M) p)) − p / c_M
+
+one product with ``K`` instead of one with ``M`` and one with ``K`` (the same integrator; only
+the rounding differs). ``p`` and ``w − (c_K/c_M) p`` are fixed combinations of ``(q, v, a)``.
+
+Threads. The columns of a step (trajectories) are independent. With ``threads ≥ 2`` they are
+cut into fixed contiguous slices (:func:`column_blocks`, a function of ``k`` and the thread
+count only), and each thread of a pool that lives with the plant (:meth:`AccuratePlant.close`)
+runs the whole substep loop on its own slice. That pays only when the solves run at the same
+time, i.e. when the factorisation backend releases the GIL while it solves (SciPy's SuperLU
+does: two threads stepping 4 or 7 trunk columns (n = 4551) ran 1.4× as fast as one).
+CHOLMOD through scikit-sparse 0.4.16 holds it: two threads solving two halves took as long as
+one thread solving both, and a 4-column solve costs less than two 2-column ones, so on two
+free cores threaded trunk steps of 2–7 columns were 3–60 % slower than one thread, whether
+the threads split the solves or shared one solve and split only the sparse products. With
+such a backend a step therefore stays in the calling thread (:data:`GIL_FREE_SOLVE_BACKENDS`,
+:meth:`AccuratePlant.column_split`); CHOLMOD in one thread is still 3–5× faster per period
+than SuperLU in two.
+
+A column's arithmetic is elementwise or a per-column sparse product, except the solve: a
+multi-column triangular solve (BLAS ``trsm``/``gemm``) may round a column differently
+according to how many columns it is solved with, so a threaded step can differ from the
+one-thread step at rounding level (tests/test_plant_threads.py).
 """
 
 from __future__ import annotations
 
+import os
+import weakref
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Callable, Iterator
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import scipy.sparse as sp
@@ -64,12 +97,29 @@ DEFAULT_SUBSTEPS: int = 10
 #: of S_α; assembly gives exact symmetry up to summation-order rounding).
 SYMMETRY_RTOL: float = 1e-10
 
-#: D is used as ``a_M M + a_K K`` (two sparse products per substep instead of three) when
+#: D is used as ``a_M M + a_K K`` (one sparse product per substep instead of three) when
 #: it matches that within this relative tolerance (assembly rounding only).
 RAYLEIGH_RTOL: float = 1e-12
 
 #: Progress is reported every this many control periods.
 PROGRESS_EVERY: int = 25
+
+#: Threads are used only when a step has k ≥ 2 columns and n·k is at least this: below it
+#: the hand-over to a worker costs more than half a period's work (3-D FEM beams, SuperLU,
+#: two free cores: n·k = 1080 ran 0.75× as fast with two threads, 2160 1.08×, 3840 1.32×,
+#: 9000 1.78×).
+THREAD_MIN_WORK: int = 2048
+
+#: Factorisation backends whose solve releases the GIL, so that threads can solve their own
+#: column slices at the same time (SuperLU in SciPy does; scikit-sparse 0.4.16 calls
+#: cholmod_solve holding it). With any other backend a step does not use threads (module notes).
+GIL_FREE_SOLVE_BACKENDS: frozenset[str] = frozenset({"splu"})
+
+#: Column slices up to this width are multiplied by a sparse matrix one column at a time:
+#: on the trunk SciPy's one-vector CSR kernel is 1.2–2× faster per column than its
+#: multi-vector kernel for 2–5 columns, and slower from 6 or 7 (the result is the same
+#: sum in the same order either way).
+COLUMN_LOOP_MAX: int = 5
 
 
 class ParameterError(ConfigError, ValueError):
@@ -173,6 +223,77 @@ def _check_square(A: sp.spmatrix, n: int, name: str) -> sp.csr_matrix:
     return A
 
 
+def default_threads() -> int:
+    """Worker threads of a plant built with ``threads=None``: ``min(2, os.cpu_count())``."""
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def column_blocks(k: int, parts: int) -> list[slice]:
+    """Cut ``k`` columns into ``min(parts, k)`` contiguous slices, the first ones wider.
+
+    The split depends on ``(k, parts)`` only, never on timing, so a threaded step gives the
+    same columns to the same slices every time.
+
+    Parameters
+    ----------
+    k : int ≥ 1
+    parts : int ≥ 1
+
+    Returns
+    -------
+    list of slice
+        Widths differ by at most one and add up to ``k``.
+    """
+    parts = max(1, min(int(parts), int(k)))
+    base, extra = divmod(int(k), parts)
+    out, start = [], 0
+    for i in range(parts):
+        stop = start + base + (1 if i < extra else 0)
+        out.append(slice(start, stop))
+        start = stop
+    return out
+
+
+def _spmm(A: sp.csr_matrix, X: np.ndarray) -> np.ndarray:
+    """``A X`` for a Fortran-ordered (n, k) block, returned Fortran-ordered.
+
+    Up to :data:`COLUMN_LOOP_MAX` columns, one CSR product per column (faster there); each
+    entry is the same sum in the same order as in the multi-vector kernel.
+    """
+    k = X.shape[1]
+    if k <= COLUMN_LOOP_MAX:
+        out = np.empty((k, A.shape[0]))
+        for j in range(k):
+            out[j] = A @ X[:, j]
+        return out.T
+    return np.asfortranarray(A @ np.ascontiguousarray(X))
+
+
+def _run_blocks(pool: ThreadPoolExecutor | None, work: Callable[[slice], None],
+                blocks: Sequence[slice]) -> None:
+    """``work(b)`` for every block: the first in the calling thread, the others in ``pool``.
+
+    Waits for all of them before re-raising the first error, so no worker still writes into
+    the shared arrays when the caller sees it.
+    """
+    if pool is None or len(blocks) == 1:
+        for b in blocks:
+            work(b)
+        return
+    futures = [pool.submit(work, b) for b in blocks[1:]]
+    error: BaseException | None = None
+    try:
+        work(blocks[0])
+    except BaseException as exc:  # noqa: BLE001 - re-raised below, after the workers
+        error = exc
+    for fut in futures:
+        exc = fut.exception()
+        if exc is not None and error is None:
+            error = exc
+    if error is not None:
+        raise error
+
+
 class AccuratePlant:
     """The full-order robot: generalised-α with ``substeps`` per period, ZOH input (§8).
 
@@ -195,13 +316,20 @@ class AccuratePlant:
     backend : {"auto", "cholmod", "splu"}
         Sparse factorisation backend (``softtrack_cli.model.linsolve``).
     rayleigh : (a_M, a_K) or None, (1/s, s)
-        When ``D = a_M M + a_K K`` (checked to ``RAYLEIGH_RTOL``), each substep needs two
-        sparse products instead of three; otherwise ignored (``D`` is used as given).
+        When ``D = a_M M + a_K K`` (checked to ``RAYLEIGH_RTOL``), each substep needs one
+        sparse product (with ``K``) instead of three, and ``S_α = c_M M + c_K K`` is formed
+        from the same coefficients (module notes); otherwise ignored (``D`` is used as given).
+    threads : int ≥ 1 or None
+        Threads sharing the columns of a step (module notes); None: :func:`default_threads`.
+        1 runs everything in the calling thread. Threads are used for steps with ``k ≥ 2``
+        columns and ``n·k ≥ THREAD_MIN_WORK``, when the backend's solve releases the GIL.
 
     Notes
     -----
     Construction factorises ``S_α`` (SPD) and ``M`` once and computes ``Z = M⁻¹Hᵀ``; every
-    control period then costs ``substeps`` solves with ``S_α``, shared by all columns.
+    control period then costs ``substeps`` solves with ``S_α``. The thread pool is started at
+    the first step that uses it and stopped by :meth:`close` (or ``with AccuratePlant(...)
+    as plant:``, or when the plant is garbage-collected).
     """
 
     def __init__(
@@ -215,6 +343,7 @@ class AccuratePlant:
         rho_inf: float = DEFAULT_RHO_INF,
         backend: str = "auto",
         rayleigh: tuple[float, float] | None = None,
+        threads: int | None = None,
     ) -> None:
         n = sp.csr_matrix(M).shape[0]
         self._M = _check_square(M, n, "M")
@@ -235,16 +364,11 @@ class AccuratePlant:
         self.alpha_m, self.alpha_f, self.gamma, self.beta = generalized_alpha_parameters(rho_inf)
         self.dt = self.h / self.substeps
         self.backend = backend
-        am, af, g, b, dt = self.alpha_m, self.alpha_f, self.gamma, self.beta, self.dt
-        S_alpha = (1.0 - am) * self._M + ((1.0 - af) * g * dt) * self._D + ((1.0 - af) * b * dt * dt) * self._K
-        self._S_factor: Factor = factorize(sp.csc_matrix(S_alpha), spd=True, backend=backend)
-        self._M_factor: Factor = factorize(sp.csc_matrix(self._M), spd=True, backend=backend)
-        # Z = M⁻¹Hᵀ: the jump of the acceleration per unit input jump, (n, m).
-        self._Z = np.asarray(self._M_factor.solve(self._Ht.toarray()))
-        if self._Z.ndim == 1:
-            self._Z = self._Z[:, None]
-        self._Gamma: np.ndarray | None = None
-        self.n_solves = 0
+        if threads is None:
+            threads = default_threads()
+        if isinstance(threads, bool) or int(threads) != threads or threads < 1:
+            raise ParameterError("threads", f"must be an integer ≥ 1 or None, got {threads!r}")
+        self.threads = int(threads)
         self._rayleigh: tuple[float, float] | None = None
         if rayleigh is not None:
             a_M, a_K = float(rayleigh[0]), float(rayleigh[1])
@@ -252,6 +376,39 @@ class AccuratePlant:
             scale = abs(self._D).max() if self._D.nnz else 0.0
             if gap <= RAYLEIGH_RTOL * max(scale, np.finfo(float).tiny):
                 self._rayleigh = (a_M, a_K)
+        am, af, g, b, dt = self.alpha_m, self.alpha_f, self.gamma, self.beta, self.dt
+        # predictors: v_d = v + c_v a, q_d = q + c_qv v + c_qa a (the α_f-weighted states
+        # with the a_{n+1} parts moved into S_α)
+        c_v = (1.0 - af) * (1.0 - g) * dt
+        c_qv = (1.0 - af) * dt
+        c_qa = (1.0 - af) * (0.5 - b) * dt * dt
+        self._pred = (c_v, c_qv, c_qa)
+        # updates: q⁺ = q + Δt v + e_a a + e_n a⁺, v⁺ = v + g_a a + g_n a⁺
+        self._upd = (dt, dt * dt * (0.5 - b), dt * dt * b, dt * (1.0 - g), dt * g)
+        if self._rayleigh is not None:
+            a_M, a_K = self._rayleigh
+            c_M = (1.0 - am) + (1.0 - af) * g * dt * a_M
+            c_K = (1.0 - af) * b * dt * dt + (1.0 - af) * g * dt * a_K
+            ratio = c_K / c_M
+            p_a = am + a_M * c_v  # p = a_M v + p_a a
+            # w̃ = w − (c_K/c_M) p = q + w_v v + w_a a;  p/c_M = r_v v + r_a a  (module notes)
+            self._ray_coef = (c_qv + a_K - ratio * a_M, c_qa + a_K * c_v - ratio * p_a,
+                              a_M / c_M, p_a / c_M)
+            S_alpha = c_M * self._M + c_K * self._K
+        else:
+            self._ray_coef = None
+            S_alpha = (1.0 - am) * self._M + ((1.0 - af) * g * dt) * self._D + ((1.0 - af) * b * dt * dt) * self._K
+        self._S_factor: Factor = factorize(sp.csc_matrix(S_alpha), spd=True, backend=backend)
+        self._M_factor: Factor = factorize(sp.csc_matrix(self._M), spd=True, backend=backend)
+        self._split_solves = self._S_factor.backend in GIL_FREE_SOLVE_BACKENDS
+        # Z = M⁻¹Hᵀ: the jump of the acceleration per unit input jump, (n, m).
+        self._Z = np.asarray(self._M_factor.solve(self._Ht.toarray()))
+        if self._Z.ndim == 1:
+            self._Z = self._Z[:, None]
+        self._Gamma: np.ndarray | None = None
+        self.n_solves = 0
+        self._pool: ThreadPoolExecutor | None = None
+        self._pool_finalizer: weakref.finalize | None = None
 
     @classmethod
     def from_mechanical(
@@ -261,17 +418,51 @@ class AccuratePlant:
         substeps: int = DEFAULT_SUBSTEPS,
         rho_inf: float = DEFAULT_RHO_INF,
         backend: str = "auto",
+        threads: int | None = None,
     ) -> "AccuratePlant":
         """Build the plant of a :class:`~softtrack_cli.fem.types.MechanicalModel`."""
         return cls(
             mech.M, mech.D, mech.K, mech.H, h, substeps=substeps, rho_inf=rho_inf, backend=backend,
-            rayleigh=(mech.rayleigh_mass, mech.rayleigh_stiffness),
+            rayleigh=(mech.rayleigh_mass, mech.rayleigh_stiffness), threads=threads,
         )
 
     @property
     def uses_rayleigh(self) -> bool:
-        """True when the substeps use ``D = a_M M + a_K K`` (two products instead of three)."""
+        """True when the substeps use ``D = a_M M + a_K K`` (one product instead of three)."""
         return self._rayleigh is not None
+
+    # -- the thread pool ------------------------------------------------------------------
+    def _executor(self) -> ThreadPoolExecutor:
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=self.threads - 1,
+                                            thread_name_prefix="softtrack-plant")
+            # stop the workers with the plant even when close() is never called
+            self._pool_finalizer = weakref.finalize(self, self._pool.shutdown, wait=True)
+        return self._pool
+
+    def close(self) -> None:
+        """Stop the worker threads (idempotent; a later threaded step starts a new pool)."""
+        if self._pool_finalizer is not None:
+            self._pool_finalizer()
+        self._pool = None
+        self._pool_finalizer = None
+
+    def __enter__(self) -> "AccuratePlant":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def uses_threads(self) -> bool:
+        """True when steps with enough columns are shared by threads (module notes)."""
+        return self.threads > 1 and self._split_solves
+
+    def column_split(self, k: int) -> list[slice]:
+        """The column slices a ``k``-column step is cut into (one slice: no threads)."""
+        if not self.uses_threads or k < 2 or self.n * k < THREAD_MIN_WORK:
+            return [slice(0, int(k))]
+        return column_blocks(k, self.threads)
 
     # -- sizes ----------------------------------------------------------------------------
     @property
@@ -343,38 +534,75 @@ class AccuratePlant:
         Returns
         -------
         PlantState
-            The state one period ``h`` later (``substeps`` solves with ``S_α``).
+            The state one period ``h`` later (``substeps`` solves with ``S_α``), arrays in
+            Fortran order. With threads the columns are cut by :meth:`column_split`.
         """
         U = _as_columns(U, self.m, "U")
-        if U.shape[1] != state.k:
+        k = state.k
+        if U.shape[1] != k:
             if U.shape[1] == 1:
-                U = np.repeat(U, state.k, axis=1)
+                U = np.repeat(U, k, axis=1)
             else:
-                raise InputError(f"plant step: the state has {state.k} columns, U has {U.shape[1]}")
-        am, af, g, b, dt = self.alpha_m, self.alpha_f, self.gamma, self.beta, self.dt
-        M, D, K = self._M, self._D, self._K
-        force = self._Ht @ U
+                raise InputError(f"plant step: the state has {k} columns, U has {U.shape[1]}")
+        force = np.asfortranarray(self._Ht @ U)
         ZU = self._Z @ U
-        v, q = state.v, state.q
-        a = state.a_free + ZU  # add the acceleration jump of the new held input
-        c_v = (1.0 - af) * (1.0 - g) * dt  # v_{n+1−α_f} = v + c_v a + (1−α_f)γΔt a⁺
-        c_qv = (1.0 - af) * dt  # q_{n+1−α_f} = q + c_qv v + c_qa a + (1−α_f)βΔt² a⁺
-        c_qa = (1.0 - af) * (0.5 - b) * dt * dt
-        ray = self._rayleigh
+        # working copies, advanced in place (column slices of Fortran arrays are contiguous)
+        v = np.array(state.v, dtype=float, order="F")
+        q = np.array(state.q, dtype=float, order="F")
+        a = np.array(state.a_free, dtype=float, order="F")
+        a += ZU  # add the acceleration jump of the new held input
+        blocks = self.column_split(k)
+        pool = self._executor() if len(blocks) > 1 else None
+        # each slice runs its whole substep loop (one slice: in the calling thread)
+        _run_blocks(pool, lambda b: self._advance(v[:, b], q[:, b], a[:, b], force[:, b]), blocks)
+        self.n_solves += self.substeps * len(blocks)
+        a -= ZU
+        return PlantState(v=v, q=q, a_free=a)
+
+    def _rhs(self, v: np.ndarray, q: np.ndarray, a: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """The right-hand side of the substep solve for one column slice, (n, k_b) F order."""
+        if self._ray_coef is not None:  # f − K w̃ (module notes)
+            w_v, w_a = self._ray_coef[:2]
+            w = w_v * v
+            w += q
+            w += w_a * a
+            kw = _spmm(self._K, w)
+            return np.subtract(f, kw, out=kw)
+        c_v, c_qv, c_qa = self._pred
+        w_d = c_v * a
+        w_d += v
+        w_k = c_qv * v
+        w_k += q
+        w_k += c_qa * a
+        rhs = f - _spmm(self._M, self.alpha_m * a)
+        rhs -= _spmm(self._D, w_d)
+        rhs -= _spmm(self._K, w_k)
+        return rhs
+
+    def _update(self, v: np.ndarray, q: np.ndarray, a: np.ndarray, s: np.ndarray) -> None:
+        """``(v, q, a) ← (v⁺, q⁺, a⁺)`` in place from the solve ``s = S_α⁻¹ rhs``."""
+        if self._ray_coef is not None:  # a⁺ = s − p/c_M
+            r_v, r_a = self._ray_coef[2:]
+            a_new = r_v * v
+            a_new += r_a * a
+            np.subtract(s, a_new, out=a_new)
+        else:
+            a_new = s
+        dt, e_a, e_n, g_a, g_n = self._upd
+        q += dt * v
+        q += e_a * a
+        q += e_n * a_new
+        v += g_a * a
+        v += g_n * a_new
+        a[...] = a_new
+
+    def _solve(self, rhs: np.ndarray) -> np.ndarray:
+        return np.asfortranarray(self._S_factor.solve(rhs)).reshape(rhs.shape)
+
+    def _advance(self, v: np.ndarray, q: np.ndarray, a: np.ndarray, f: np.ndarray) -> None:
+        """All substeps of one period on one column slice, in place."""
         for _ in range(self.substeps):
-            w_d = v + c_v * a
-            w_k = q + c_qv * v + c_qa * a
-            if ray is None:
-                rhs = force - M @ (am * a) - D @ w_d - K @ w_k
-            else:  # D = a_M M + a_K K: two sparse products instead of three
-                rhs = force - M @ (am * a + ray[0] * w_d) - K @ (w_k + ray[1] * w_d)
-            # C order keeps the sparse products fast (CHOLMOD returns Fortran order)
-            a_new = np.ascontiguousarray(self._S_factor.solve(rhs)).reshape(v.shape)
-            q = q + dt * v + (dt * dt) * ((0.5 - b) * a + b * a_new)
-            v = v + dt * ((1.0 - g) * a + g * a_new)
-            a = a_new
-        self.n_solves += self.substeps
-        return PlantState(v=v, q=q, a_free=a - ZU)
+            self._update(v, q, a, self._solve(self._rhs(v, q, a, f)))
 
     def iterate(self, x0: np.ndarray, inputs: np.ndarray) -> Iterator[np.ndarray]:
         """Yield the sampled states ``x_0, x_1, …, x_T`` one period at a time.

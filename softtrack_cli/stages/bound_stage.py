@@ -65,10 +65,14 @@ def compute(ctx: StageContext) -> StageOutput:
         except ParameterError as exc:
             raise config_error(f"bound -> {exc.parameter}", str(exc)) from None
         progress("simulating", 0.1)
-        projected = simulate_projected(
-            simulator, excitation.inputs, reduced, mech.C_m, mech.C_t, method=section.method,
-            progress=lambda msg, f: progress(msg, 0.1 + 0.75 * f),
-        )
+        try:
+            projected = simulate_projected(
+                simulator, excitation.inputs, reduced, mech.C_m, mech.C_t, method=section.method,
+                progress=lambda msg, f: progress(msg, 0.1 + 0.75 * f),
+            )
+        finally:
+            if hasattr(simulator, "close"):
+                simulator.close()  # the accurate plant's worker threads, if it started any
         progress("η and c", 0.9)
         bound = modelling_error_bound(projected, reduced, level_margin=section.level_margin)
         try:

@@ -45,7 +45,7 @@ def _scenarios(cfg, names, h, G, limits):
 
 def compute(ctx: StageContext) -> StageOutput:
     from ..errors import InputError
-    from ..simulate.closed_loop import ActuatorLimits, FullOrderPlant, ImpulseResponsePlant, point_load
+    from ..simulate.closed_loop import ActuatorLimits, FullOrderPlant, ImpulseResponsePlant, force_directions, point_load
     from ..simulate.metrics import scenario_metrics
     from ..simulate.scenarios import run_baseline, run_scenario, static_gain
     from .assemble_stage import mechanical_from_artifact
@@ -64,13 +64,6 @@ def compute(ctx: StageContext) -> StageOutput:
     limits = ActuatorLimits.from_mechanical(mech)
     with ctx.reporter.progress("simulate") as progress:
         progress("building the plant", 0.02)
-        if cfg.plant == "accurate":
-            plant = FullOrderPlant.accurate(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf, load=load, W=design.reduced.W)
-        else:
-            plant = FullOrderPlant.backward_euler(mech, h, scheme=scheme, load=load, W=design.reduced.W)
-        if cfg.fast:
-            progress("impulse responses of the full plant", 0.05)
-            plant = ImpulseResponsePlant.from_plant(plant, tol=cfg.impulse_tol)
         G = static_gain(mech)
         try:
             scenarios = _scenarios(cfg, names, h, G, limits)
@@ -78,6 +71,21 @@ def compute(ctx: StageContext) -> StageOutput:
             raise config_error("simulate", str(exc)) from None
         if not scenarios:
             raise config_error("simulate", "no scenario: give at least one of point_to_point, push, sinusoid, beyond_workspace")
+        # load columns only along the directions the scenarios push (one push: one column)
+        basis = force_directions([sc.push.force for sc in scenarios if sc.push is not None])
+        if cfg.plant == "accurate":
+            full = FullOrderPlant.accurate(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf, load=load,
+                                           force_basis=basis, W=design.reduced.W)
+        else:
+            full = FullOrderPlant.backward_euler(mech, h, scheme=scheme, load=load, force_basis=basis, W=design.reduced.W)
+        plant = full
+        if cfg.fast:
+            progress("impulse responses of the full plant", 0.05)
+            try:
+                plant = ImpulseResponsePlant.from_plant(full, tol=cfg.impulse_tol,
+                                                        progress=lambda msg, f: progress(msg, 0.05 + 0.25 * f))
+            finally:
+                full.close()
         results: dict[str, Any] = {}
         metrics: dict[str, Any] = {}
         series: dict[str, Any] = {}
@@ -98,6 +106,8 @@ def compute(ctx: StageContext) -> StageOutput:
             else:
                 results[sc.name] = (res, None, sc)
             metrics[sc.name] = entry
+        if plant is full:
+            full.close()
 
     def side_files() -> Path:
         import yaml
