@@ -33,6 +33,13 @@ def mass_chain(n_mass: int, inputs, meas, track, r: int, *, mass=0.05, k=200.0, 
         return C
 
     Cm, Ct = pos(meas), pos(track)
+    return balanced_zoh(Ac, Bc, Cm, Ct, r, h)
+
+
+def balanced_zoh(Ac: np.ndarray, Bc: np.ndarray, Cm: np.ndarray, Ct: np.ndarray, r: int,
+                 h: float = H) -> ReducedModel:
+    """Square-root balanced truncation of a small stable continuous model (dense Gramians of
+    the stacked outputs ``[C_m; C_t]``) to order r, then the exact ZOH discretisation at h."""
     Call = np.vstack([Cm, Ct])
     Wc = sla.solve_continuous_lyapunov(Ac, -Bc @ Bc.T)
     Wo = sla.solve_continuous_lyapunov(Ac.T, -Call.T @ Call)

@@ -36,6 +36,8 @@ from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
 from softtrack_cli.reduction.types import ReducedModel
 from softtrack_cli.simulate.plant import AccuratePlant
 
+from chain_models import balanced_zoh
+
 H = 0.04
 N_MASS = 20
 INPUTS, MEAS, TRACK = (9, 19), (4, 12, 19), (9, 19)
@@ -68,18 +70,7 @@ def reduced_chain(r: int) -> ReducedModel:
     Bc = np.vstack([Mi @ selector(INPUTS, n).toarray().T, np.zeros((n, len(INPUTS)))])
     Cm = np.hstack([np.zeros((len(MEAS), n)), selector(MEAS, n).toarray()])
     Ct = np.hstack([np.zeros((len(TRACK), n)), selector(TRACK, n).toarray()])
-    Call = np.vstack([Cm, Ct])
-    Wc = sla.solve_continuous_lyapunov(Ac, -Bc @ Bc.T)
-    Wo = sla.solve_continuous_lyapunov(Ac.T, -Call.T @ Call)
-    Lc = np.linalg.cholesky((Wc + Wc.T) / 2)
-    Lo = np.linalg.cholesky((Wo + Wo.T) / 2)
-    U, s, Vt = np.linalg.svd(Lo.T @ Lc)
-    S = np.diag(s[:r] ** -0.5)
-    V, W = Lc @ Vt[:r].T @ S, Lo @ U[:, :r] @ S
-    Ar, Br = W.T @ Ac @ V, W.T @ Bc
-    Z = sla.expm(np.block([[Ar, Br], [np.zeros((Br.shape[1], r + Br.shape[1]))]]) * H)
-    return ReducedModel(A=Z[:r, :r], B=Z[:r, r:], C_m=Cm @ V, C_t=Ct @ V, V=V, W=W, h=H,
-                        method="bt", design="zoh", A_cont=Ar, B_cont=Br)
+    return balanced_zoh(Ac, Bc, Cm, Ct, r, H)
 
 
 @pytest.fixture(scope="module")
