@@ -504,7 +504,7 @@ def solve(problem: StructuredLMI, options: dict[str, Any] | None = None) -> Stru
     G_np = -sp.vstack(A_rows, format="coo")
     h_np = np.concatenate([b.constant.reshape(-1, order="F") for b in problem.blocks])
     G = spmatrix(G_np.data.tolist(), G_np.row.tolist(), G_np.col.tolist(), size=G_np.shape)
-    G_T = sp.csr_matrix(G_np.T)
+    G_csr, G_T = G_np.tocsr(), sp.csr_matrix(G_np.T)   # for the products in every KKT solve
     h = matrix(h_np)
     c = matrix(problem.objective_vector())
     dims = {"l": 0, "q": [], "s": sizes}
@@ -536,7 +536,7 @@ def solve(problem: StructuredLMI, options: dict[str, Any] | None = None) -> Stru
             misc.scale(wb, W, inverse="I")                     # W⁻¹ W⁻ᵀ b_z
             rhs = np.array(x).ravel() + G_T @ symmetric(wb)
             ux = solve_H(rhs)
-            gx = matrix(np.asarray(G_np @ ux).ravel())
+            gx = matrix(np.asarray(G_csr @ ux).ravel())
             misc.scale(gx, W, trans="T", inverse="I")          # W⁻ᵀ G u_x
             x[:] = matrix(ux)
             z[:] = matrix(symmetric(gx)) - bz                  # W u_z = W⁻ᵀ (G u_x − b_z)
