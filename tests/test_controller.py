@@ -251,3 +251,11 @@ def test_block_diagonal_33_has_a_witness_of_infeasibility(model, reference):
 def test_block_diagonal_33_is_refused(model, reference):
     with pytest.raises(DesignImpossibleError, match="block-diagonal"):
         design_controller(model, reference, structure="block-diagonal")
+
+
+def test_an_infeasible_33_says_what_to_relax(model, reference):
+    """X_t held at t I (condition bound 1.01) leaves (33'') infeasible; the default
+    (structured) solver proves it and its refusal names the parameters to relax, as the
+    cvxpy path's does."""
+    with pytest.raises(DesignImpossibleError, match="infeasible.*lower α_c .* raise κ_c"):
+        design_controller(model, reference, condition_bound=1.01)

@@ -613,7 +613,7 @@ def design_controller(
         mu0 = None
         build = lambda mu_design: _literal_problem(cp, loop, R_u, alpha_c, kappa_c, w,  # noqa: E731
                                                    delta, literal_beta)
-    use_structured = structure == "full" and _wants_structured(solver, loop, rho_u)
+    use_structured = structure == "full" and _wants_structured(solver)
     if use_structured:
         prob = var = M = Gb = None
     else:
@@ -629,8 +629,10 @@ def design_controller(
                0.1 + 0.8 * attempt / len(MARGIN_RETRY_FACTORS))
         if use_structured:
             try:
-                var, rep = _solve_structured(loop, R_u, alpha_c, kappa_c, rho_u, w, delta_value,
-                                             mu0, condition_bound, solver_options, name)
+                var, rep = _explained(
+                    lambda: _solve_structured(loop, R_u, alpha_c, kappa_c, rho_u, w, delta_value,
+                                              mu0, condition_bound, solver_options, name),
+                    structure, alpha_c, kappa_c, rho_u)
             except sdp.InaccurateSolveError as exc:
                 if solver != sdp.AUTO:
                     raise
@@ -729,7 +731,7 @@ def _lmi_rows(loop: LoopMatrices, rho_u: float) -> int:
     return 2 * nz + loop.C_tilde.shape[0] + (m if rho_u > 0 else 0)
 
 
-def _wants_structured(solver: str, loop: LoopMatrices, rho_u: float) -> bool:
+def _wants_structured(solver: str) -> bool:
     """Whether (33'') goes to the structured solver (:mod:`~softtrack_cli.lmi.structured`).
 
     Asked for by name, or with ``"auto"`` at every size: it is CVXOPT's interior-point method
@@ -896,9 +898,16 @@ def _values(var: dict, structure: str, delta: float, literal_beta: float) -> dic
 
 
 def _solve_or_explain(prob, solver, solver_options, name, structure, alpha_c, kappa_c, rho_u):
+    """:func:`~softtrack_cli.lmi.sdp.solve` on the cvxpy problem, failures explained."""
+    return _explained(lambda: sdp.solve(prob, solver, options=solver_options,
+                                        what=f"controller LMI {name} at α_c = {alpha_c:g}"),
+                      structure, alpha_c, kappa_c, rho_u)
+
+
+def _explained(solve_lmi, structure, alpha_c, kappa_c, rho_u):
+    """Run ``solve_lmi()``; an infeasible or inaccurate solve says which parameter to relax."""
     try:
-        return sdp.solve(prob, solver, options=solver_options,
-                         what=f"controller LMI {name} at α_c = {alpha_c:g}")
+        return solve_lmi()
     except (sdp.InfeasibleLMIError, sdp.InaccurateSolveError) as exc:
         if structure == "block-diagonal":
             raise sdp.InfeasibleLMIError(
