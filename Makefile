@@ -40,7 +40,8 @@ $(OUT)/controller.h5 $(OUT)/gains.yaml &: $(OUT)/observer.h5 $(OUT)/reduced.h5 $
 $(OUT)/certificate.h5 $(OUT)/certificate.yaml &: $(OUT)/controller.h5 $(OUT)/bound.h5 $(CONFIG)
 	$(SOFTTRACK) certify $(CONFIG) --out $(OUT)
 
-$(OUT)/simulation.h5 $(OUT)/metrics.yaml &: $(OUT)/controller.h5 $(OUT)/model.h5 $(CONFIG)
+# simulate continues bound's impulse response of the cables (same accurate plant)
+$(OUT)/simulation.h5 $(OUT)/metrics.yaml &: $(OUT)/controller.h5 $(OUT)/bound.h5 $(OUT)/model.h5 $(CONFIG)
 	$(SOFTTRACK) simulate $(CONFIG) --out $(OUT)
 
 # every test, the slow trunk reproduction runs included (what CI runs)

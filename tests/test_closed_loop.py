@@ -468,3 +468,48 @@ def test_impulse_response_plant_reproduces_the_stepped_plant(loop, limits, kind)
     np.testing.assert_array_equal(b.saturation, a.saturation)
     with pytest.raises(NumericalError, match="not decayed"):
         ImpulseResponsePlant.from_plant(stepped, max_periods=5)
+
+
+def _bound_prefix(mech, red, periods: int, **plant_options):
+    """The cable columns' impulse response as stage bound computes it (method "impulse")."""
+    from softtrack_cli.bound.residual import simulate_projected
+    from softtrack_cli.simulate.plant import AccuratePlant
+
+    sim = AccuratePlant.from_mechanical(mech, H, **plant_options)
+    U = np.random.default_rng(3).uniform(0.0, 0.1, size=(periods, mech.m, mech.m + 2))
+    projected = simulate_projected(sim, U, red, mech.C_m, mech.C_t, method="impulse")
+    assert projected.impulse is not None and projected.impulse.periods == periods
+    return projected.impulse
+
+
+@pytest.mark.parametrize("prefix_periods", [7, "longer"])
+def test_impulse_response_continued_from_bounds_prefix_is_the_same(loop, prefix_periods):
+    """Continuing the cable columns from bound's prefix (its Markov rows, energies and final
+    plant state) gives the impulse responses computed from rest, to rounding: the same
+    number of periods, every column, whether the prefix ends before or after the cut."""
+    mesh, mech, red, _ = loop
+    load = region_load(mesh.nodes, mech.free_dofs, mesh.markers[0].point, PUSH_RADIUS)
+    stepped = FullOrderPlant.accurate(mech, H, load=load, W=red.W)
+    ref = ImpulseResponsePlant.from_plant(stepped, tol=1e-10)
+    J0 = ref.periods + 5 if prefix_periods == "longer" else prefix_periods
+    prefix = _bound_prefix(mech, red, J0)
+    cont = ImpulseResponsePlant.from_plant(stepped, tol=1e-10, start=prefix)
+    assert cont.periods == ref.periods
+    scale = np.abs(ref.markov).max()
+    np.testing.assert_allclose(cont.markov, ref.markov, rtol=0, atol=1e-12 * scale)
+    assert cont.tail == pytest.approx(ref.tail, rel=1e-6)
+    # the prefix itself is the plant's response: its first rows are the reference's cable columns
+    np.testing.assert_allclose(prefix.markov[:min(J0, ref.periods)], ref.markov[:min(J0, ref.periods), :, :mech.m],
+                               rtol=0, atol=1e-12 * scale)
+
+
+def test_a_prefix_from_another_plant_is_refused(loop):
+    mesh, mech, red, _ = loop
+    stepped = FullOrderPlant.accurate(mech, H, W=red.W)
+    with pytest.raises(InputError, match="substeps"):
+        ImpulseResponsePlant.from_plant(stepped, start=_bound_prefix(mech, red, 4, substeps=5))
+    with pytest.raises(InputError, match="rows"):  # no basis W: the rows differ
+        ImpulseResponsePlant.from_plant(FullOrderPlant.accurate(mech, H), start=_bound_prefix(mech, red, 4))
+    with pytest.raises(InputError, match="accurate plant only"):
+        ImpulseResponsePlant.from_plant(FullOrderPlant.backward_euler(mech, H, W=red.W),
+                                        start=_bound_prefix(mech, red, 4))

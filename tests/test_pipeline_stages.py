@@ -153,6 +153,30 @@ def test_simulation_of_the_beam(reduced):
     assert (out / "simulate_push.png").exists()
 
 
+def test_simulate_continues_bounds_impulse_response_and_goes_stale_with_it(reduced, tmp_path, capsys):
+    """simulate reads the cables' impulse response from bound.h5 (an upstream artifact, by
+    hash); a change to bound's config makes simulate refuse until bound is rerun."""
+    import yaml
+
+    _, _, out = reduced
+    sim = open_artifact(out / "simulation.h5", "simulate")
+    bound = open_artifact(out / "bound.h5", "bound")
+    assert sim.upstream["bound"] == bound.content_hash
+    periods = bound.read("cable_impulse/markov").shape[0]
+    assert sim.read("impulse/periods_from_bound") == periods == bound.read("n_steps")
+    assert sim.read("impulse/periods") >= 1
+    data = yaml.safe_load((CONFIGS / "beam.yaml").read_text())
+    data["bound"]["seed"] = 12345
+    config = tmp_path / "beam.yaml"
+    config.write_text(yaml.safe_dump(data))
+    work = tmp_path / "out"
+    shutil.copytree(out, work)
+    with pytest.raises(SystemExit) as info:
+        main(["simulate", str(config), "--out", str(work), "-q"])
+    assert info.value.code == 2
+    assert "stale artifact of stage 'bound'" in capsys.readouterr().err
+
+
 def test_not_certified_exits_1_and_writes_the_certificate(reduced, tmp_path, capsys):
     import yaml
 

@@ -46,7 +46,7 @@ import scipy.sparse as sp
 
 from ..errors import DesignImpossibleError, InputError
 from ..reduction.types import ReducedModel
-from ..simulate.plant import ParameterError
+from ..simulate.plant import ImpulsePrefix, ParameterError
 
 #: B_r counts as rank-deficient when σ_min(B_r)/σ_max(B_r) is below this: projected input
 #: matrices that lose rank exactly (modal truncation with backward Euler, r < 2m) come out
@@ -104,6 +104,10 @@ class ProjectedTrajectories:
     tracked : (T+1, p_t, k) float
         ``C_t q_t`` of the full model.
     h : float, s
+    impulse : ImpulsePrefix or None
+        Method ``"impulse"`` on a plant that can be stepped (the accurate plant): the impulse
+        response it superposed, its energies and the plant state after ``T`` periods, so
+        that stage ``simulate`` continues it instead of recomputing it. None otherwise.
     """
 
     reduced_states: np.ndarray
@@ -112,6 +116,7 @@ class ProjectedTrajectories:
     measured: np.ndarray
     tracked: np.ndarray
     h: float
+    impulse: ImpulsePrefix | None = None
 
     @property
     def n_steps(self) -> int:
@@ -268,8 +273,8 @@ def simulate_projected(
     if method == "impulse":
         if not at_rest:
             raise ParameterError("method", "'impulse' simulates from rest; give x0 = None or use 'direct'")
-        _impulse_projection(simulator, U, proj, progress)
-        return ProjectedTrajectories(proj.xr, U, proj.norm, proj.ym, proj.yt, float(reduced.h))
+        prefix = _impulse_projection(simulator, U, proj, progress)
+        return ProjectedTrajectories(proj.xr, U, proj.norm, proj.ym, proj.yt, float(reduced.h), impulse=prefix)
     if x0 is None:
         X0 = np.zeros((nx, k))
     else:
@@ -305,14 +310,30 @@ def simulate_projected(
     return ProjectedTrajectories(proj.xr, U, proj.norm, proj.ym, proj.yt, float(reduced.h))
 
 
-def _impulse_projection(simulator, U: np.ndarray, proj: _Projector, progress) -> None:
-    """Fill ``proj`` for trajectories from rest by convolution with the impulse response."""
+def _impulse_projection(simulator, U: np.ndarray, proj: _Projector, progress) -> ImpulsePrefix | None:
+    """Fill ``proj`` for trajectories from rest by convolution with the impulse response.
+
+    Returns the response as an :class:`ImpulsePrefix` when the simulator exposes its
+    internal state (``zero_state``, ``step``, ``sample``, ``energy``: the accurate plant),
+    else None.
+    """
     T, m, k = U.shape
     nx, n = proj.nx, proj.n
     pulses = np.zeros((T, m, m))
     pulses[0] = np.eye(m)
     Xall = np.empty((nx, T, m))  # 𝒳, column block i = X_i (state i+1 periods after the pulse)
-    if hasattr(simulator, "iterate"):
+    stepping = all(hasattr(simulator, a) for a in ("zero_state", "step", "sample", "energy"))
+    state, energy = None, None
+    if stepping:
+        state = simulator.zero_state(m)
+        energy = np.empty((T, m))
+        for t in range(T):
+            state = simulator.step(state, pulses[t])
+            Xall[:, t] = simulator.sample(state)
+            energy[t] = simulator.energy(state)
+            if progress is not None and t % 25 == 0:
+                progress("bound: impulse response", t / T)
+    elif hasattr(simulator, "iterate"):
         for t, x in enumerate(simulator.iterate(np.zeros((nx, m)), pulses)):
             if t:
                 Xall[:, t - 1] = np.asarray(x).reshape(nx, m)
@@ -351,6 +372,12 @@ def _impulse_projection(simulator, U: np.ndarray, proj: _Projector, progress) ->
         proj.norm[1:, cols] = np.linalg.norm(z, axis=1)
     if progress is not None:
         progress("bound: impulse response", 1.0)
+    if not stepping:
+        return None
+    # the rows of ImpulseResponsePlant: [C_m q; C_t q; W_rᵀ x]
+    rows = np.concatenate([Ym, Yt, Xr], axis=1)
+    return ImpulsePrefix(markov=rows, energy=energy, state=state, substeps=int(simulator.substeps),
+                         rho_inf=float(simulator.rho_inf))
 
 
 def complement_basis(B_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

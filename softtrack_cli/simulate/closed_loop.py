@@ -75,6 +75,7 @@ from ..errors import ConfigError, InputError
 from ..fem.types import MechanicalModel, TensionLimits
 from ..lmi.loop import LoopDesign
 from ..reduction.types import ReducedModel
+from .plant import ImpulsePrefix, PlantState, mechanical_energy
 
 #: The anti-windup modes of the integrator (module docstring).
 ANTI_WINDUP_MODES = ("back-calculation", "conditional", "none")
@@ -600,6 +601,7 @@ class ImpulseResponsePlant:
 
     @classmethod
     def from_plant(cls, plant: FullOrderPlant, *, tol: float = None, max_periods: int = None,
+                   start: ImpulsePrefix | None = None,
                    progress: Callable[[str, float], None] | None = None) -> "ImpulseResponsePlant":
         """Sample the impulse responses of a :class:`FullOrderPlant` (module docstring).
 
@@ -612,6 +614,13 @@ class ImpulseResponsePlant:
         max_periods : int
             Refuse (NumericalError) a plant whose response has not decayed by then (default
             :data:`IMPULSE_MAX_PERIODS`).
+        start : ImpulsePrefix or None
+            The cable columns' response over their first ``J₀`` periods, as stage ``bound``
+            computed it on the same accurate plant (same model, basis ``W_r``, ``substeps``
+            and ``ρ∞``). Those periods are read from it, not recomputed: only the load
+            columns are stepped until ``J₀``, then every column from the prefix's final
+            state. The result is the same as without it, to rounding (the columns of a
+            linear plant do not interact). None: every column from rest.
         progress : callable or None
 
         Returns
@@ -626,29 +635,42 @@ class ImpulseResponsePlant:
             raise InputError(f"impulse-response tolerance must lie in (0, 1), got {tol}")
         if plant.M is None or plant.K is None:
             raise InputError("the impulse-response plant needs the plant's M and K (energy)")
-        n, n_in = plant.n, plant.m + plant.n_force
+        n, m, n_in = plant.n, plant.m, plant.m + plant.n_force
         rows = [plant.C_m, plant.C_t]
         W = plant.W
+        p = plant.p_m + plant.p_t + (0 if W is None else W.shape[1])
         stepper = plant.stepper
-        if plant.kind == "accurate":
-            state = stepper.zero_state(n_in)
+        accurate = plant.kind == "accurate"
+        if start is not None:
+            _check_prefix(start, plant, p)
+        J0 = 0 if start is None else start.periods
+        # the columns being stepped: all from rest, or the load columns until the prefix ends
+        cols = np.arange(n_in) if start is None else np.arange(m, n_in)
+        if accurate:
+            state = stepper.zero_state(cols.size)
         else:
-            state = np.zeros((2 * n, n_in))
+            state = np.zeros((2 * n, cols.size))
         markov = []
         e_max = np.zeros(n_in)
         eye = np.eye(n_in)
-        zero = np.zeros((n_in, n_in))
         for j in range(1, max_periods + 1):
-            state = stepper.step(state, eye if j == 1 else zero)
-            if plant.kind == "accurate":
-                v, q = state.v, state.q
-            else:
-                v, q = state[:n], state[n:]
-            out = [np.asarray(R @ q) for R in rows]
-            if W is not None:
-                out.append(W[:n].T @ v + W[n:].T @ q)
-            markov.append(np.vstack(out))
-            energy = 0.5 * (np.einsum("ij,ij->j", v, plant.M @ v) + np.einsum("ij,ij->j", q, plant.K @ q))
+            if j == J0 + 1 and start is not None:  # join the cable columns where bound left them
+                state = _join_states(start.state, state)
+                cols = np.arange(n_in)
+            y = np.zeros((p, n_in))
+            energy = np.zeros(n_in)
+            if cols.size:
+                state = stepper.step(state, eye[:, cols] if j == 1 else np.zeros((n_in, cols.size)))
+                v, q = (state.v, state.q) if accurate else (state[:n], state[n:])
+                out = [np.asarray(R @ q) for R in rows]
+                if W is not None:
+                    out.append(W[:n].T @ v + W[n:].T @ q)
+                y[:, cols] = np.vstack(out)
+                energy[cols] = mechanical_energy(plant.M, plant.K, v, q)
+            if j <= J0:
+                y[:, :m] = start.markov[j - 1]
+                energy[:m] = start.energy[j - 1]
+            markov.append(y)
             e_max = np.maximum(e_max, energy)
             ratio = float(np.sqrt(np.max(energy / np.maximum(e_max, np.finfo(float).tiny))))
             if progress is not None and j % PROGRESS_EVERY == 0:
@@ -690,6 +712,31 @@ class ImpulseResponsePlant:
         if self.r == 0:
             return None
         return self._all(state)[self.p_m + self.p_t:]
+
+
+def _check_prefix(start: ImpulsePrefix, plant: FullOrderPlant, p: int) -> None:
+    """Refuse (InputError) a prefix that cannot be the cable columns of ``plant``."""
+    if plant.kind != "accurate":
+        raise InputError("an impulse-response prefix continues the accurate plant only, "
+                         f"not the {plant.kind} plant")
+    stepper = plant.stepper
+    if (start.substeps, start.rho_inf) != (stepper.substeps, stepper.rho_inf):
+        raise InputError(
+            f"the impulse-response prefix was computed with {start.substeps} substeps and ρ∞ = "
+            f"{start.rho_inf:g}, the plant has {stepper.substeps} and {stepper.rho_inf:g}")
+    if start.m != plant.m or start.markov.shape[1] != p:
+        raise InputError(
+            f"the impulse-response prefix has {start.m} inputs and {start.markov.shape[1]} output rows, "
+            f"the plant {plant.m} cables and {p} rows [C_m; C_t; W_rᵀ]")
+    if start.state.v.shape[0] != plant.n:
+        raise InputError(f"the impulse-response prefix's state has {start.state.v.shape[0]} DOFs, "
+                         f"the plant {plant.n}")
+
+
+def _join_states(first: PlantState, second: PlantState) -> PlantState:
+    """The columns of ``first`` then ``second``, Fortran-ordered as the plant keeps them."""
+    return PlantState(*(np.asfortranarray(np.hstack([a, b]))
+                        for a, b in ((first.v, second.v), (first.q, second.q), (first.a_free, second.a_free))))
 
 
 class ReducedPlant:

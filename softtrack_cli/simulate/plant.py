@@ -200,6 +200,72 @@ class PlantState:
         return cls(v=z[:n], q=z[n : 2 * n], a_free=z[2 * n :])
 
 
+def mechanical_energy(M: sp.spmatrix, K: sp.spmatrix, v: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``½ vᵀMv + ½ qᵀKq`` per column, J: the energy an impulse response is truncated on.
+
+    Parameters
+    ----------
+    M, K : (n, n) sparse
+        Mass (kg) and stiffness (N/m).
+    v, q : (n, k) float
+        Velocities (m/s) and displacements (m).
+
+    Returns
+    -------
+    (k,) float
+    """
+    return 0.5 * (np.einsum("ij,ij->j", v, M @ v) + np.einsum("ij,ij->j", q, K @ q))
+
+
+@dataclass(frozen=True, eq=False)
+class ImpulsePrefix:
+    """The first ``J`` periods of a plant's impulse response to its ``m`` inputs, and the state
+    where they end, so that the response can be continued instead of recomputed.
+
+    Column ``i`` is the response to a unit input ``i`` held over the first period, from rest
+    (the pulse stage ``bound`` superposes, and the cable columns of
+    :class:`~softtrack_cli.simulate.closed_loop.ImpulseResponsePlant`).
+
+    Attributes
+    ----------
+    markov : (J, p, m) float
+        ``markov[j − 1]``: the outputs ``[C_m q; C_t q; W_rᵀ x]`` ``j`` periods after the
+        pulse (m for marker rows; ``W_rᵀ x`` in reduced coordinates).
+    energy : (J, m) float, J
+        :func:`mechanical_energy` of each column after ``j`` periods.
+    state : PlantState
+        ``k = m`` columns, the internal state after ``J`` periods.
+    substeps : int
+    rho_inf : float
+        The plant that produced it (a different plant's response cannot be continued).
+    """
+
+    markov: np.ndarray
+    energy: np.ndarray
+    state: PlantState
+    substeps: int
+    rho_inf: float
+
+    def __post_init__(self) -> None:
+        J, _, m = np.shape(self.markov)
+        if J < 1:
+            raise InputError("impulse prefix: at least one period is needed")
+        if np.shape(self.energy) != (J, m):
+            raise InputError(f"impulse prefix: energy has shape {np.shape(self.energy)}, expected {(J, m)}")
+        if self.state.k != m:
+            raise InputError(f"impulse prefix: the state has {self.state.k} columns, the response {m} inputs")
+
+    @property
+    def periods(self) -> int:
+        """``J``."""
+        return self.markov.shape[0]
+
+    @property
+    def m(self) -> int:
+        """Inputs (columns)."""
+        return self.markov.shape[2]
+
+
 def _as_columns(X: np.ndarray, rows: int, name: str) -> np.ndarray:
     X = np.asarray(X, dtype=float)
     if X.ndim == 1:
@@ -515,6 +581,10 @@ class AccuratePlant:
         """The equilibrium (rest) for ``k`` trajectories."""
         z = np.zeros((self.n, int(k)))
         return PlantState(v=z, q=z.copy(), a_free=z.copy())
+
+    def energy(self, state: PlantState) -> np.ndarray:
+        """:func:`mechanical_energy` of every column of ``state``, (k,), J."""
+        return mechanical_energy(self._M, self._K, state.v, state.q)
 
     def sample(self, state: PlantState) -> np.ndarray:
         """The sampled state ``x = (v, q)``, (2n, k), ordered as the descriptor model (48)."""

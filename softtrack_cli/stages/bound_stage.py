@@ -25,6 +25,32 @@ def reduced_from_artifact(artifact) -> ReducedModel:
     )
 
 
+def impulse_payload(prefix) -> dict[str, Any]:
+    """An :class:`~softtrack_cli.simulate.plant.ImpulsePrefix` as artifact entries."""
+    return {"markov": prefix.markov, "energy": prefix.energy, "state": prefix.state.to_vector(),
+            "substeps": int(prefix.substeps), "rho_inf": float(prefix.rho_inf)}
+
+
+def impulse_from_artifact(artifact):
+    """The cable columns' impulse response a ``bound`` artifact stores, or None (method
+    ``direct``, or the design model as the plant).
+
+    Returns
+    -------
+    ImpulsePrefix or None
+    """
+    from ..simulate.plant import ImpulsePrefix, PlantState
+
+    if "cable_impulse" not in artifact.keys():
+        return None
+    d = artifact.read("cable_impulse")
+    markov = np.asarray(d["markov"], float)
+    state = np.asarray(d["state"], float)
+    return ImpulsePrefix(markov=markov, energy=np.asarray(d["energy"], float),
+                         state=PlantState.from_vector(np.asfortranarray(state), state.shape[0] // 3),
+                         substeps=int(d["substeps"]), rho_inf=float(d["rho_inf"]))
+
+
 def _upstream(config: PipelineConfig) -> tuple[str, ...]:
     base = ("assemble", "reduce")
     return base + (("mesh",) if config.assemble.source == "mesh" else ())
@@ -105,6 +131,9 @@ def compute(ctx: StageContext) -> StageOutput:
             "corner_radius_m": float(ws.corner_radius) if ws.corner_radius is not None else float("nan"),
         },
     }
+    if projected.impulse is not None:
+        # the cable columns' impulse response on the accurate plant: stage simulate continues it
+        payload["cable_impulse"] = impulse_payload(projected.impulse)
 
     def plots() -> Path:
         from ..plots import plot_eps_series, plot_workspace

@@ -17,7 +17,15 @@ from . import Stage, StageContext, StageOutput, config_error, register
 
 
 def _upstream(config: PipelineConfig) -> tuple[str, ...]:
-    return ("assemble", "reduce", "synth-observer", "synth-controller")
+    base = ("assemble", "reduce", "synth-observer", "synth-controller")
+    return base + (("bound",) if _continues_bound(config) else ())
+
+
+def _continues_bound(config: PipelineConfig) -> bool:
+    """True when the impulse responses continue the ones stage ``bound`` computed: both run
+    the accurate plant (the same ``plant`` section), simulate by convolution (``fast``)."""
+    sim = config.simulate
+    return sim.fast and sim.plant == "accurate" and config.bound.plant == "accurate"
 
 
 def _scenarios(cfg, names, h, G, limits):
@@ -49,6 +57,7 @@ def compute(ctx: StageContext) -> StageOutput:
     from ..simulate.metrics import scenario_metrics
     from ..simulate.scenarios import run_baseline, run_scenario, static_gain
     from .assemble_stage import mechanical_from_artifact
+    from .bound_stage import impulse_from_artifact
     from .synth_stages import loop_from_artifacts
 
     cfg, plant_cfg = ctx.config.simulate, ctx.config.plant
@@ -79,10 +88,13 @@ def compute(ctx: StageContext) -> StageOutput:
         else:
             full = FullOrderPlant.backward_euler(mech, h, scheme=scheme, load=load, force_basis=basis, W=design.reduced.W)
         plant = full
+        continued = 0
         if cfg.fast:
             progress("impulse responses of the full plant", 0.05)
+            start = impulse_from_artifact(ctx.inputs["bound"]) if "bound" in ctx.inputs else None
+            continued = 0 if start is None else start.periods
             try:
-                plant = ImpulseResponsePlant.from_plant(full, tol=cfg.impulse_tol,
+                plant = ImpulseResponsePlant.from_plant(full, tol=cfg.impulse_tol, start=start,
                                                         progress=lambda msg, f: progress(msg, 0.05 + 0.25 * f))
             finally:
                 full.close()
@@ -127,6 +139,12 @@ def compute(ctx: StageContext) -> StageOutput:
             f"(full order, {2 * mech.n} states), tension limits on, feedforward {'on' if cfg.feedforward else 'off'}, "
             f"anti-windup {cfg.anti_windup}"
         )
+        if cfg.fast:
+            reporter.info(
+                f"simulate: by convolution with {plant.periods} periods of impulse response "
+                f"(output error ≤ {plant.tail:.1e} per unit input)"
+                + (f"; the cables' first {continued} periods are bound's" if continued else "")
+            )
         rows = []
         for name, entry in metrics.items():
             cl = entry["closed_loop"]
@@ -149,8 +167,11 @@ def compute(ctx: StageContext) -> StageOutput:
             reporter.info(f"simulate: {name}: max |u| {float(cl['max_abs_u']):.3f} N, saturated "
                           f"{100 * np.max(cl['saturation_fraction']):.1f} % of the time (worst cable)")
 
-    return StageOutput(payload={"scenarios": series, "h": float(h), "plant": cfg.plant, "tracked_names": names},
-                       summary=summary, side_files=[side_files])
+    payload = {"scenarios": series, "h": float(h), "plant": cfg.plant, "tracked_names": names}
+    if cfg.fast:
+        payload["impulse"] = {"periods": int(plant.periods), "tail": float(plant.tail),
+                              "periods_from_bound": int(continued)}
+    return StageOutput(payload=payload, summary=summary, side_files=[side_files])
 
 
 def _signals(res, wanted) -> dict[str, np.ndarray]:
