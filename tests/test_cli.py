@@ -313,3 +313,35 @@ def test_non_watertight_surface(tmp_path, capsys):
     code, _, err = run_cli(capsys, "mesh", str(config), "--out", str(out))
     assert_clean_failure(code, err, out, r"open.stl.*(watertight|boundary edge)")
     assert not (out / "mesh.h5").exists()
+
+
+_THREADS_PROBE = """
+import json, os, sys
+from softtrack_cli.cli import _blas_limits
+with _blas_limits():
+    import numpy as np, scipy.sparse as sp
+    from softtrack_cli.model.linsolve import factorize
+    A = sp.random(300, 300, 0.02, format="csc", random_state=1)
+    factorize(sp.csc_matrix(A @ A.T + 10 * sp.identity(300)), spd=True).solve(np.ones((300, 2)))
+    from threadpoolctl import threadpool_info
+    print(json.dumps(sorted({(i["user_api"], i["num_threads"]) for i in threadpool_info()})))
+"""
+
+
+@pytest.mark.parametrize("user_threads", [None, "2"])
+def test_blas_and_openmp_run_on_one_thread_unless_the_user_chose(user_threads):
+    """The command line pins every BLAS and OpenMP runtime to one thread, including those
+    the sparse solvers load after it starts (their threads spun on the other core); a count
+    the user sets is left alone."""
+    import json
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    if user_threads is not None:
+        env["OPENBLAS_NUM_THREADS"] = user_threads
+        env["OMP_NUM_THREADS"] = user_threads
+    proc = subprocess.run([sys.executable, "-c", _THREADS_PROBE], capture_output=True, text=True, env=env, check=True)
+    pools = json.loads(proc.stdout)
+    assert pools, "no BLAS found"
+    expected = 1 if user_threads is None else min(int(user_threads), os.cpu_count() or 1)
+    assert {n for _, n in pools} == {expected}, pools
