@@ -120,3 +120,23 @@ def test_reducer_matches_direct_and_bad_orders(system):
     for bad in (3, 0, -2, 2.0):
         with pytest.raises(ConfigError):
             modal.modal_bases(system, bad)
+
+
+def test_reducer_told_the_largest_order_solves_once_and_gives_the_same_models(system, monkeypatch):
+    """With ``max_order`` the eigenproblem is solved once, for every order of the table, and
+    each order's model has the poles of the one solved for that order alone."""
+    calls = []
+    real = modal.lowest_modes
+
+    def counting(*args, **kwargs):
+        calls.append(args[2])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(modal, "lowest_modes", counting)
+    reduce = modal.modal_reducer(system, design="backward-euler", coordinates="as-is", max_order=8)
+    models = {r: reduce(r) for r in (2, 4, 6, 8)}
+    assert calls == [5]  # 8/2 modes and the next one (the close-pair check)
+    for r, a in models.items():
+        b = modal.modal_truncation(system, r, design="backward-euler", coordinates="as-is")
+        np.testing.assert_allclose(np.sort(np.abs(np.linalg.eigvals(a.A))),
+                                   np.sort(np.abs(np.linalg.eigvals(b.A))), rtol=1e-10)

@@ -297,19 +297,25 @@ def modal_reducer(
     coordinates: str = "balanced",
     shift: float = 0.0,
     tol: float = EIGSH_TOL,
+    max_order: int | None = None,
     progress: Progress = None,
 ) -> Callable[[int], object]:
     """A callable ``r ↦ ReducedModel`` that solves the eigenproblem once per largest order.
 
     The eigenpairs are kept and solved again only for a larger order than seen before.
-    Parameters as :func:`modal_truncation`.
+    Parameters as :func:`modal_truncation`, and
+
+    max_order : int or None
+        The largest order the callable will be asked (an H2 table's): the first call solves
+        for that many modes at once, instead of once more for every larger order.
     """
     cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     model = system.model
+    k_ahead = 0 if max_order is None else max(int(max_order), 0) // 2
 
     def reduce(order: int):
         k = _check_order(order) // 2
-        k_solve = k + 1 if k + 1 < model.n else k
+        k_solve = min(max(k, k_ahead) + 1, max(k, model.n - 1))
         if "modes" not in cache or cache["modes"][0].size < k_solve:
             cache["modes"] = lowest_modes(
                 model.M, model.K, k_solve, shift=shift, backend=getattr(system, "backend", "auto"), tol=tol

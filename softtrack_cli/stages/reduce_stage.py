@@ -102,7 +102,10 @@ def _reducer(method: str, system, section, design: str, coords: str | None = Non
         return pod_reducer(system, design=design, coordinates=coords, seed=section.pod_seed)
     from ..reduction.modal import modal_reducer
 
-    return modal_reducer(system, design=design, coordinates=coords)
+    asked = list(section.table_orders) + list(section.candidate_orders)
+    if section.order != "auto":
+        asked.append(int(section.order))
+    return modal_reducer(system, design=design, coordinates=coords, max_order=max(asked))
 
 
 def frequency_response(system, reduced_be, design_model, which: str, h: float, n_points: int,
