@@ -5,8 +5,8 @@ Run: ``python bench/bench_pipeline.py [CONFIG] [--out DIR]``
 Runs ``softtrack run CONFIG --out DIR --force`` in a fresh process (Python start-up and
 imports included, as in a shell or a Makefile), then prints the wall time of the whole run
 and each stage's own time, read back from the ``/timing`` attributes its artifact records
-(``stage_s``: the stage from reading its inputs to writing its artifact; the stages' solver
-times where they record them).
+(``stage_s``: the stage from reading its inputs to writing its artifact, its figures not
+included; the stages' solver times where they record them).
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ def main() -> None:
         details = ", ".join(f"{k} {v:.2f} s" for k, v in sorted(timing.items()))
         print(f"{stage:>17} {s:>8.2f}  {details}")
     print(f"{'sum of stages':>17} {total:>8.2f}  (the rest of the wall time: start-up, imports, "
-          "reading and checking artifacts)")
+          "reading and checking artifacts, and the figures, which are drawn after each artifact is written)")
 
 
 if __name__ == "__main__":

@@ -1,30 +1,160 @@
-"""Every figure softtrack writes (PNG, matplotlib's Agg backend: no display needed)."""
+"""Every figure softtrack writes (PNG, drawn with matplotlib's Agg canvas: no display needed).
+
+Each figure is drawn once. A figure is laid out as pyplot would lay it out (the default
+subplot box of ``figsize``), on a canvas ``CANVAS_MARGIN_IN`` larger on every side so that
+tick labels, axis labels and titles outside the axes have room; after the one draw the
+canvas is cropped to its ink plus ``PAD_IN``, which is what ``savefig(bbox_inches="tight")``
+gives, without that option's second layout pass. Only when the ink reaches the canvas edge
+(labels longer than the margin) does the figure go through ``bbox_inches="tight"``.
+No pyplot: no global figure registry, nothing to close.
+"""
 
 from __future__ import annotations
 
+import functools
+import re
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 
 from .artifacts import atomic_target
 
+#: Resolution of every PNG, dots per inch: legible 7-8 pt legend text, figures ~0.5-1 MPx.
+DPI = 120
+#: Blank border kept around the ink, inches (matplotlib's own ``savefig.pad_inches``).
+PAD_IN = 0.1
+#: Extra canvas on each side of ``figsize`` for text outside the axes, inches: the longest
+#: labels softtrack draws (the manifold's bar names) reach ~0.8 in past pyplot's figure edge.
+CANVAS_MARGIN_IN = 1.5
+#: zlib level of the PNG: 2 is ~1.5x faster than PIL's default 6 for ~10 % larger files.
+PNG_COMPRESS_LEVEL = 2
 
-def _figure():
+_POWER_LABEL = re.compile(r"\$\\mathdefault\{(-?)(?:([0-9.]+)\\times)?(\d+)\^\{(-?\d+)\}\}\$")
+
+
+def _new_figure(figsize: tuple[float, float]):
+    """A pyplot-free Agg figure whose subplot box is pyplot's default box of ``figsize``.
+
+    Parameters
+    ----------
+    figsize : (2,) float, in
+        Width and height pyplot would be given; the canvas is ``2 * CANVAS_MARGIN_IN``
+        larger in each direction, the axes keep their size and relative placement.
+    """
     import matplotlib
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    w, h = (float(v) for v in figsize)
+    m = CANVAS_MARGIN_IN
+    W, H = w + 2 * m, h + 2 * m
+    rc = matplotlib.rcParams
+    fig = Figure(figsize=(W, H), dpi=DPI)
+    FigureCanvasAgg(fig)
+    fig.subplots_adjust(
+        left=(m + rc["figure.subplot.left"] * w) / W, right=(m + rc["figure.subplot.right"] * w) / W,
+        bottom=(m + rc["figure.subplot.bottom"] * h) / H, top=(m + rc["figure.subplot.top"] * h) / H,
+    )
+    return fig
 
-    return plt
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def _unicode_power(label: str) -> str:
+    """``$\\mathdefault{2\\times10^{-3}}$`` → ``2×10⁻³``: a log-axis tick label as plain text.
+
+    The mathtext labels of matplotlib's log formatter cost a TeX-like parse and layout per
+    label and draw; Unicode superscripts (all in DejaVu Sans) read the same. Labels of any
+    other form are returned unchanged.
+    """
+    m = _POWER_LABEL.fullmatch(label)
+    if m is None:
+        return label
+    sign, coeff, base, exponent = m.groups()
+    sign = "\u2212" if sign else ""
+    coeff = f"{coeff}×" if coeff else ""
+    return f"{sign}{coeff}{base}{exponent.translate(_SUPERSCRIPT)}"
+
+
+@functools.cache
+def _plain_log_formatter_class():
+    """matplotlib's log tick formatter with ``_unicode_power`` labels (built on first use)."""
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    class PlainLogFormatter(LogFormatterSciNotation):
+        def __call__(self, x, pos=None):
+            return _unicode_power(super().__call__(x, pos))
+
+    return PlainLogFormatter
+
+
+def _plain_log_labels(axis) -> None:
+    """Give a log-scaled ``axis`` (an XAxis/YAxis) plain-text power labels (see
+    ``_unicode_power``): the same ticks and choice of labelled ticks as matplotlib's.
+    A linear axis is left alone."""
+    if axis.get_scale() != "log":
+        return
+    formatter = _plain_log_formatter_class()
+    base = axis.get_transform().base
+    axis.set_major_formatter(formatter(base))
+    axis.set_minor_formatter(formatter(base, labelOnlyBase=False))
+
+
+def _title(ax, text: str) -> None:
+    """Title ``text`` just above the axes (``y = 1``, the default pad).
+
+    Where matplotlib would put it too: every softtrack figure has its x ticks and labels
+    below the axes, and the y offset text (top left) is far from a centred title. Fixing
+    the position spares matplotlib's automatic placement, which re-measures the y tick
+    labels on every draw.
+    """
+    ax.set_title(text, y=1.0)
+
+
+def _ink_box(rgba: np.ndarray, background: np.ndarray) -> tuple[int, int, int, int] | None:
+    """``(row0, row1, col0, col1)`` (half-open, pixels) of the pixels that differ from the
+    background colour, or None for a blank canvas.
+
+    Parameters
+    ----------
+    rgba : (H, W, 4) uint8
+    background : (4,) uint8
+    """
+    # one 32-bit comparison per pixel instead of four byte comparisons
+    ink = np.ascontiguousarray(rgba).view(np.uint32)[..., 0] != background.view(np.uint32)[0]
+    rows = np.flatnonzero(ink.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(ink[rows[0]: rows[-1] + 1].any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
 def _save(fig, path: Path) -> Path:
-    """Save atomically: a temporary PNG in the same folder, then a rename."""
+    """Draw ``fig`` once, crop it to its ink plus ``PAD_IN`` and write the PNG atomically
+    (a temporary PNG in the same folder, then a rename)."""
+    from matplotlib.colors import to_rgba
+    from PIL import Image
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    background = np.round(255 * np.asarray(to_rgba(fig.get_facecolor()))).astype(np.uint8)
+    box = _ink_box(rgba, background)
+    pad = round(PAD_IN * DPI)
+    n_rows, n_cols = rgba.shape[:2]
     with atomic_target(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=120, bbox_inches="tight")
+        if box is None or box[0] < pad or box[2] < pad or box[1] > n_rows - pad or box[3] > n_cols - pad:
+            # ink at the canvas edge: text is cut there; let matplotlib measure and redraw
+            fig.savefig(tmp, dpi=DPI, bbox_inches="tight", pad_inches=PAD_IN)
+        else:
+            crop = rgba[box[0] - pad: box[1] + pad, box[2] - pad: box[3] + pad]
+            if crop[..., 3].min() == 255:  # opaque: the alpha channel carries nothing
+                crop = crop[..., :3]
+            Image.fromarray(np.ascontiguousarray(crop)).save(
+                tmp, format="png", compress_level=PNG_COMPRESS_LEVEL)
     return path
 
 
@@ -41,20 +171,19 @@ def plot_h2_table(path: Path, orders: Sequence[int], errors: Mapping[str, Sequen
     full_norm : float
         ``‖G‖_H2`` of the full model, for the title.
     """
-    plt = _figure()
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = _new_figure((6, 4))
+    ax = fig.subplots()
     for method, values in errors.items():
         v = np.asarray(values, dtype=float)
         ok = np.isfinite(v) & (v > 0)
         ax.semilogy(np.asarray(orders)[ok], 100 * v[ok], marker="o", label=method)
+    _plain_log_labels(ax.yaxis)
     ax.set_xlabel("reduced order r")
     ax.set_ylabel("relative H2 error (%)")
-    ax.set_title(f"H2 error of reduced models (‖G‖_H2 = {full_norm:.3g})")
+    _title(ax, f"H2 error of reduced models (‖G‖_H2 = {full_norm:.3g})")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_eps_series(path: Path, time: np.ndarray, eps_norm: np.ndarray, eta: float) -> Path:
@@ -66,24 +195,22 @@ def plot_eps_series(path: Path, time: np.ndarray, eps_norm: np.ndarray, eta: flo
     eps_norm : (T', k) float
     eta : float
     """
-    plt = _figure()
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig = _new_figure((7, 4))
+    ax = fig.subplots()
     ax.plot(time, eps_norm, lw=0.6, alpha=0.6)
     ax.axhline(eta, color="k", ls="--", label=f"η = {eta:.3g}")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("‖ε_k‖")
-    ax.set_title("unmatched modelling error over the sampled workspace")
+    _title(ax, "unmatched modelling error over the sampled workspace")
     ax.legend()
     ax.grid(alpha=0.3)
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_workspace(path: Path, workspace) -> Path:
     """The reachable marker positions in the x–y plane (static and along trajectories), cm."""
-    plt = _figure()
-    fig, ax = plt.subplots(figsize=(5, 5))
+    fig = _new_figure((5, 5))
+    ax = fig.subplots()
     # the clouds are displacements from rest unless a rest position is recorded
     rest = np.zeros(3) if workspace.rest_position is None else np.asarray(workspace.rest_position)
     traj = np.asarray(workspace.trajectory_points)
@@ -95,12 +222,10 @@ def plot_workspace(path: Path, workspace) -> Path:
     ax.set_xlabel("x (cm, from rest)")
     ax.set_ylabel("y (cm, from rest)")
     ax.set_aspect("equal")
-    ax.set_title(f"{workspace.marker} workspace")
+    _title(ax, f"{workspace.marker} workspace")
     ax.legend(loc="best")
     ax.grid(alpha=0.3)
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_singular_values(path: Path, response: Mapping[str, np.ndarray], order: int, design: str) -> Path:
@@ -114,8 +239,8 @@ def plot_singular_values(path: Path, response: Mapping[str, np.ndarray], order: 
     order : int
     design : str
     """
-    plt = _figure()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig = _new_figure((7, 4.5))
+    ax = fig.subplots()
     f = response["frequency_hz"]
     for key, style, label in (
         ("full", "-", "full model (backward Euler)"),
@@ -126,22 +251,22 @@ def plot_singular_values(path: Path, response: Mapping[str, np.ndarray], order: 
         for j in range(sv.shape[1]):
             ax.loglog(f, sv[:, j], style, color=f"C{['full', 'reduced_backward_euler', 'design_model'].index(key)}",
                       label=label if j == 0 else None, lw=1.2)
+    _plain_log_labels(ax.xaxis)
+    _plain_log_labels(ax.yaxis)
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("singular values of G(e^{iωh})")
-    ax.set_title("frequency response, full and reduced")
+    _title(ax, "frequency response, full and reduced")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_scenario(path: Path, result, baseline, wanted: np.ndarray, names, cable_names, limits) -> Path:
     """One scenario in the style of the paper's Fig. 7–9: wanted, reference-model and plant
     outputs per tracked axis (mm), the open-loop baseline dashed, and the cable tensions."""
-    plt = _figure()
     axes_idx = [i for i, n in enumerate(names)]
-    fig, axs = plt.subplots(len(axes_idx) + 1, 1, figsize=(7, 2.0 * (len(axes_idx) + 1)), sharex=True)
+    fig = _new_figure((7, 2.0 * (len(axes_idx) + 1)))
+    axs = fig.subplots(len(axes_idx) + 1, 1, sharex=True, squeeze=False)[:, 0]
     t = result.t
     for ax, i in zip(axs, axes_idx):
         ax.plot(t[: len(wanted)], 1e3 * wanted[:, i], "k:", label="wanted")
@@ -162,9 +287,7 @@ def plot_scenario(path: Path, result, baseline, wanted: np.ndarray, names, cable
     ax.set_xlabel("time (s)")
     ax.legend(fontsize=7, ncol=4)
     ax.grid(alpha=0.3)
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_manifold(path: Path, levels: Mapping[str, float | None], c: float) -> Path:
@@ -182,9 +305,9 @@ def plot_manifold(path: Path, levels: Mapping[str, float | None], c: float) -> P
     c : float
         The workspace level, drawn as a vertical line.
     """
-    plt = _figure()
     items = [(k, float(v)) for k, v in levels.items() if v is not None and np.isfinite(v) and v > 0]
-    fig, ax = plt.subplots(figsize=(7, 0.6 * len(items) + 1.4))
+    fig = _new_figure((7, 0.6 * len(items) + 1.4))
+    ax = fig.subplots()
     labels = [k for k, _ in items]
     values = [v for _, v in items]
     colors = ["tab:green" if v < c else "tab:red" for v in values]
@@ -194,13 +317,12 @@ def plot_manifold(path: Path, levels: Mapping[str, float | None], c: float) -> P
         ax.text(v, i, f"  {100 * v / c:.3g} % of c", va="center", fontsize=8)
     ax.set_yticks(range(len(items)), labels)
     ax.set_xscale("log")
+    _plain_log_labels(ax.xaxis)
     ax.set_xlabel("‖x_r‖² (reduced coordinates)")
-    ax.set_title("invariant manifold (41) against the workspace")
+    _title(ax, "invariant manifold (41) against the workspace")
     ax.invert_yaxis()
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3, axis="x")
     xmax = max(values + [c]) * 30
     ax.set_xlim(min(values + [c]) / 3, xmax)
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
