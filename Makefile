@@ -17,10 +17,13 @@ OUT       ?= build/$(NAME)
 
 all: $(OUT)/simulation.h5 $(OUT)/certificate.h5
 
-$(OUT)/mesh.h5: $(CONFIG)
+# softtrack's own sources: an artifact written by other code is stale (docs/artifacts.md)
+SOURCES   := $(wildcard softtrack_cli/*.py softtrack_cli/*/*.py)
+
+$(OUT)/mesh.h5: $(CONFIG) $(SOURCES)
 	$(SOFTTRACK) mesh $(CONFIG) --out $(OUT)
 
-$(OUT)/model.h5: $(OUT)/mesh.h5 $(CONFIG)
+$(OUT)/model.h5: $(OUT)/mesh.h5 $(CONFIG) $(SOURCES)
 	$(SOFTTRACK) assemble $(CONFIG) --out $(OUT)
 
 $(OUT)/reduced.h5: $(OUT)/model.h5 $(CONFIG)

@@ -3,6 +3,7 @@
 Layout of every artifact (see ``docs/artifacts.md``)::
 
     /                      attrs: softtrack_schema (int), stage (str), tool_version (str),
+                                  tool_build (hash of softtrack's sources),
                                   created (ISO-8601 UTC), config_hash (sha256 hex),
                                   config_sections (JSON text of the config sections used),
                                   content_hash (sha256 hex of everything under /data)
@@ -15,11 +16,14 @@ A sparse matrix is a group with ``attrs["sparse_format"] = "csc"`` and datasets 
 
 The *content hash* covers the payload and the config hash but not the creation time, so
 re-running a stage on the same inputs gives the same hash: that is what downstream stages
-record and compare to decide staleness.
+record and compare to decide staleness. An artifact written by other softtrack code (another
+``tool_build``: a new release, or an edited checkout) is stale as well: its numbers may not
+be what this code computes.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -50,6 +54,24 @@ ARTIFACT_FILES: dict[str, str] = {
     "certify": "certificate.h5",
     "simulate": "simulation.h5",
 }
+
+
+def source_hash(root: Path) -> str:
+    """sha256 (16 hex digits) of the Python sources under ``root``: their relative paths and
+    bytes, not their times, so the same sources hash alike on every machine."""
+    root = Path(root)
+    hasher = hashlib.sha256()
+    for source in sorted(root.rglob("*.py")):
+        hasher.update(source.relative_to(root).as_posix().encode() + b"\0")
+        hasher.update(source.read_bytes() + b"\0")
+    return hasher.hexdigest()[:16]
+
+
+@functools.cache
+def tool_build() -> str:
+    """Which softtrack code is running: :func:`source_hash` of the package, installed or
+    checked out; any change to the code gives another build."""
+    return source_hash(Path(__file__).resolve().parent)
 
 
 def artifact_path(out_dir: Path, stage: str) -> Path:
@@ -220,6 +242,7 @@ def write_artifact(
         f.attrs["softtrack_schema"] = SCHEMA_VERSION
         f.attrs["stage"] = stage
         f.attrs["tool_version"] = __version__
+        f.attrs["tool_build"] = tool_build()
         f.attrs["created"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
         f.attrs["config_hash"] = config_hash
         f.attrs["config_sections"] = json.dumps(
@@ -268,6 +291,8 @@ class Artifact:
     content_hash : str
     config_hash : str
     tool_version : str
+    tool_build : str
+        :func:`tool_build` of the code that wrote it ("" for files that do not record one).
     upstream : dict of str -> str
         Upstream stage -> recorded content hash.
     """
@@ -278,6 +303,7 @@ class Artifact:
     config_hash: str
     tool_version: str
     upstream: dict[str, str]
+    tool_build: str = ""
 
     def read(self, key: str) -> Any:
         """Read one payload entry (``"a/b/c"``): an array, a scalar, a string or a sparse
@@ -371,6 +397,7 @@ def open_artifact(path: Path, expected_stage: str) -> Artifact:
         config_hash=str(attrs["config_hash"]),
         tool_version=str(attrs["tool_version"]),
         upstream=upstream,
+        tool_build=str(attrs.get("tool_build", "")),
     )
 
 
@@ -381,9 +408,13 @@ def staleness(
 ) -> str | None:
     """Why ``artifact`` is stale, or ``None`` when it is up to date.
 
-    It is stale when the config sections it was computed from changed, or when an upstream
-    artifact's content hash differs from the one it recorded.
+    It is stale when other softtrack code wrote it (:func:`tool_build`), when the config
+    sections it was computed from changed, or when an upstream artifact's content hash
+    differs from the one it recorded.
     """
+    if artifact.tool_build != tool_build():
+        return (f"it was written by other softtrack code (version {artifact.tool_version}, build "
+                f"{artifact.tool_build or 'not recorded'}; this is {__version__}, build {tool_build()})")
     if artifact.config_hash != canonical_hash(dict(config_sections)):
         sections = ", ".join(sorted(config_sections))
         return f"the config section(s) {sections} changed since it was written"

@@ -83,6 +83,41 @@ def test_staleness_by_config_and_upstream(tmp_path):
         require_fresh(model, {"assemble": {"h": 0.04}}, {"mesh": open_artifact(up, "mesh")})
 
 
+def test_an_artifact_written_by_other_code_is_stale(tmp_path, monkeypatch):
+    """The build of the code that wrote an artifact is recorded; another build (an upgrade,
+    an edited checkout) makes it stale, and a file that records none is stale too."""
+    path = tmp_path / "mesh.h5"
+    write_artifact(path, "mesh", {"x": np.arange(3)}, config_sections={"mesh": {"a": 1}})
+    art = open_artifact(path, "mesh")
+    assert art.tool_build == artifacts.tool_build() and len(art.tool_build) == 16
+    assert staleness(art, {"mesh": {"a": 1}}, {}) is None
+    monkeypatch.setattr(artifacts, "tool_build", lambda: "0123456789abcdef")
+    why = staleness(art, {"mesh": {"a": 1}}, {})
+    assert "other softtrack code" in why and art.tool_build in why and "0123456789abcdef" in why
+    monkeypatch.undo()
+    with h5py.File(path, "a") as f:
+        del f.attrs["tool_build"]
+    assert "not recorded" in staleness(open_artifact(path, "mesh"), {"mesh": {"a": 1}}, {})
+
+
+def test_source_hash_follows_the_bytes_not_the_times(tmp_path):
+    import os
+
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "a.py").write_text("x = 1\n")
+    (tmp_path / "pkg" / "b.py").write_text("y = 2\n")
+    (tmp_path / "pkg" / "notes.txt").write_text("not code")
+    first = artifacts.source_hash(tmp_path / "pkg")
+    os.utime(tmp_path / "pkg" / "a.py", (0, 0))
+    (tmp_path / "pkg" / "notes.txt").write_text("other")
+    assert artifacts.source_hash(tmp_path / "pkg") == first
+    (tmp_path / "pkg" / "b.py").write_text("y = 3\n")
+    assert artifacts.source_hash(tmp_path / "pkg") != first
+    (tmp_path / "pkg" / "b.py").write_text("y = 2\n")
+    (tmp_path / "pkg" / "b.py").rename(tmp_path / "pkg" / "c.py")  # same bytes, other file
+    assert artifacts.source_hash(tmp_path / "pkg") != first
+
+
 def test_failed_write_leaves_nothing(tmp_path):
     path = tmp_path / "mesh.h5"
     with pytest.raises(TypeError):
