@@ -503,6 +503,46 @@ def test_impulse_response_continued_from_bounds_prefix_is_the_same(loop, prefix_
                                rtol=0, atol=1e-12 * scale)
 
 
+@pytest.mark.parametrize("with_prefix", [False, True])
+def test_impulse_responses_sampled_to_the_scenarios_horizons_give_the_same_runs(loop, limits, with_prefix):
+    """Sampled only as far as the scenarios use them (the longest run for every column, the
+    push's window to the end of its run for the load columns), the responses equal the full
+    ones there, the runs are the same, and a run beyond the horizons is refused."""
+    from softtrack_cli.simulate.scenarios import impulse_horizons
+
+    mesh, mech, red, design = loop
+    load = region_load(mesh.nodes, mech.free_dofs, mesh.markers[0].point, PUSH_RADIUS)
+    stepped = FullOrderPlant.accurate(mech, H, load=load, W=red.W)
+    full = ImpulseResponsePlant.from_plant(stepped, tol=1e-10)
+    sc = push_on_target(mech.tracked_names, [0, 5e-4, 0], [0, 0.05, 0], H, settle=1.0,
+                        duration=0.2, after=1.0)
+    horizon, load_horizon = impulse_horizons([sc])
+    k0 = int(round(1.2 / H))  # the push starts after the 0.2 s lead and the settle time
+    assert (horizon, load_horizon) == (sc.T, sc.T - k0)
+    assert horizon < full.periods  # the horizon, not the decay, cuts the cables
+    start = _bound_prefix(mech, red, 12) if with_prefix else None
+    cut = ImpulseResponsePlant.from_plant(stepped, tol=1e-10, horizon=horizon, load_horizon=load_horizon,
+                                          start=start)
+    assert cut.periods == horizon and cut.tail == 0.0
+    scale = np.abs(full.markov).max()
+    m = mech.m
+    np.testing.assert_allclose(cut.markov[:, :, :m], full.markov[:horizon, :, :m], rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(cut.markov[:load_horizon, :, m:], full.markov[:load_horizon, :, m:],
+                               rtol=0, atol=1e-12 * scale)
+    assert not cut.markov[load_horizon:, :, m:].any()
+    a, b = run_scenario(sc, design, full, limits), run_scenario(sc, design, cut, limits)
+    np.testing.assert_allclose(b.y_t, a.y_t, rtol=0, atol=1e-9 * np.abs(a.y_t).max())
+    longer = push_on_target(mech.tracked_names, [0, 5e-4, 0], [0, 0.05, 0], H, settle=1.0,
+                            duration=0.2, after=1.2)
+    with pytest.raises(InputError, match="longer than"):
+        run_scenario(longer, design, cut, limits)
+    earlier = push_on_target(mech.tracked_names, [0, 5e-4, 0], [0, 0.05, 0], H, settle=0.8,
+                             duration=0.2, after=1.2)
+    assert earlier.T == sc.T
+    with pytest.raises(InputError, match="load acts"):
+        run_scenario(earlier, design, cut, limits)
+
+
 def test_a_prefix_from_another_plant_is_refused(loop):
     mesh, mech, red, _ = loop
     stepped = FullOrderPlant.accurate(mech, H, W=red.W)

@@ -323,6 +323,14 @@ def force_coordinates(basis: np.ndarray, force: np.ndarray | None, where: str) -
     return c
 
 
+def _check_run(plant, T: int, forces: np.ndarray) -> None:
+    """A plant that covers only some runs (the horizons of :class:`ImpulseResponsePlant`)
+    refuses the others."""
+    check = getattr(plant, "check_run", None)
+    if check is not None:
+        check(T, forces)
+
+
 def _check_push(plant, push) -> None:
     """A push needs its force in the directions the plant carries (and a load matrix)."""
     if push is not None:
@@ -572,12 +580,18 @@ class ImpulseResponsePlant:
     every mode of the full model is in ``Y_j`` (nothing is projected), and one period costs a
     product with a (p, J (m + n_force)) matrix instead of ``substeps`` sparse solves.
 
+    When the runs are known in advance, the responses are needed only over them: a run of
+    ``T`` periods uses ``Y_1 … Y_T``, and a load that starts at period ``k₀`` uses its
+    column's ``Y_j`` up to ``j = T − k₀`` only. :meth:`from_plant` then stops at those
+    horizons (no truncation error inside them) and the plant refuses a run beyond them.
+
     Build it with :meth:`from_plant`. The state is the history of the inputs, most recent
     first, (J, m + n_force).
     """
 
     def __init__(self, markov: np.ndarray, C_m, C_t, m: int, n_force: int, h: float,
-                 kind: str, tail: float, force_basis: np.ndarray | None = None) -> None:
+                 kind: str, tail: float, force_basis: np.ndarray | None = None,
+                 horizon: int | None = None, load_horizon: int | None = None) -> None:
         self.C_m, self.C_t = sp.csr_matrix(C_m), sp.csr_matrix(C_t)
         p_m, p_t = self.C_m.shape[0], self.C_t.shape[0]
         self.markov = np.asarray(markov, float)  # (J, p, n_in)
@@ -593,6 +607,26 @@ class ImpulseResponsePlant:
         if self.force_basis.shape[1] != self.n_force:
             raise InputError(f"force_basis has {self.force_basis.shape[1]} columns, the impulse "
                              f"responses {self.n_force} load inputs")
+        self.horizon = None if horizon is None else int(horizon)
+        self.load_horizon = None if load_horizon is None else int(load_horizon)
+
+    def check_run(self, T: int, forces: np.ndarray) -> None:
+        """Refuse (InputError) a run the sampled responses do not cover (class notes).
+
+        Parameters
+        ----------
+        T : int
+            Periods of the run.
+        forces : (T, 3) float, N
+            The external force at each period.
+        """
+        if self.horizon is not None and T > self.horizon:
+            raise InputError(f"impulse-response plant: a run of {T} periods is longer than the "
+                             f"{self.horizon} its responses were sampled for")
+        loaded = np.flatnonzero(np.any(np.asarray(forces) != 0.0, axis=1))
+        if loaded.size and self.load_horizon is not None and T - loaded[0] > self.load_horizon:
+            raise InputError(f"impulse-response plant: the load acts {T - loaded[0]} periods before "
+                             f"the run ends, its responses were sampled for {self.load_horizon}")
 
     @property
     def periods(self) -> int:
@@ -601,16 +635,17 @@ class ImpulseResponsePlant:
 
     @classmethod
     def from_plant(cls, plant: FullOrderPlant, *, tol: float = None, max_periods: int = None,
-                   start: ImpulsePrefix | None = None,
+                   start: ImpulsePrefix | None = None, horizon: int | None = None,
+                   load_horizon: int | None = None,
                    progress: Callable[[str, float], None] | None = None) -> "ImpulseResponsePlant":
-        """Sample the impulse responses of a :class:`FullOrderPlant` (module docstring).
+        """Sample the impulse responses of a :class:`FullOrderPlant` (class notes).
 
         Parameters
         ----------
         plant : FullOrderPlant
         tol : float
             Truncation: stop when ``sqrt(E_J / max_j E_j) ≤ tol`` for every input column
-            (default :data:`IMPULSE_TOL`).
+            still sampled (default :data:`IMPULSE_TOL`).
         max_periods : int
             Refuse (NumericalError) a plant whose response has not decayed by then (default
             :data:`IMPULSE_MAX_PERIODS`).
@@ -621,6 +656,12 @@ class ImpulseResponsePlant:
             columns are stepped until ``J₀``, then every column from the prefix's final
             state. The result is the same as without it, to rounding (the columns of a
             linear plant do not interact). None: every column from rest.
+        horizon : int or None
+            The longest run the plant will be used for, periods: no response is sampled
+            beyond it (None: until the decay).
+        load_horizon : int or None
+            The most periods between a load's first nonzero sample and the end of its run:
+            the load columns are sampled that far only (None: as the cables).
         progress : callable or None
 
         Returns
@@ -633,59 +674,66 @@ class ImpulseResponsePlant:
         max_periods = IMPULSE_MAX_PERIODS if max_periods is None else int(max_periods)
         if not 0.0 < tol < 1.0:
             raise InputError(f"impulse-response tolerance must lie in (0, 1), got {tol}")
+        for name, value in (("horizon", horizon), ("load_horizon", load_horizon)):
+            if value is not None and (isinstance(value, bool) or int(value) != value or value < 0):
+                raise InputError(f"impulse-response {name} must be an integer ≥ 0, got {value!r}")
         if plant.M is None or plant.K is None:
             raise InputError("the impulse-response plant needs the plant's M and K (energy)")
         n, m, n_in = plant.n, plant.m, plant.m + plant.n_force
-        rows = [plant.C_m, plant.C_t]
         W = plant.W
         p = plant.p_m + plant.p_t + (0 if W is None else W.shape[1])
-        stepper = plant.stepper
         accurate = plant.kind == "accurate"
         if start is not None:
             _check_prefix(start, plant, p)
         J0 = 0 if start is None else start.periods
+        # the last period each column is sampled for
+        last = np.full(n_in, max_periods if horizon is None else min(int(horizon), max_periods))
+        if load_horizon is not None:
+            last[m:] = np.minimum(last[m:], int(load_horizon))
         # the columns being stepped: all from rest, or the load columns until the prefix ends
         cols = np.arange(n_in) if start is None else np.arange(m, n_in)
-        if accurate:
-            state = stepper.zero_state(cols.size)
-        else:
-            state = np.zeros((2 * n, cols.size))
+        state = _rest_state(plant, cols.size)
         markov = []
         e_max = np.zeros(n_in)
         eye = np.eye(n_in)
-        for j in range(1, max_periods + 1):
+        ratio, decayed = 1.0, False
+        for j in range(1, int(last.max(initial=0)) + 1):
             if j == J0 + 1 and start is not None:  # join the cable columns where bound left them
                 state = _join_states(start.state, state)
-                cols = np.arange(n_in)
+                cols = np.concatenate([np.arange(m), cols])
+            keep = last[cols] >= j
+            if not keep.all():  # columns past their horizon are no longer needed
+                state, cols = _select_columns(state, keep, accurate), cols[keep]
             y = np.zeros((p, n_in))
             energy = np.zeros(n_in)
             if cols.size:
-                state = stepper.step(state, eye[:, cols] if j == 1 else np.zeros((n_in, cols.size)))
+                U = eye[:, cols] if j == 1 else np.zeros((n_in, cols.size))
+                state = plant.stepper.step(state, U)
                 v, q = (state.v, state.q) if accurate else (state[:n], state[n:])
-                out = [np.asarray(R @ q) for R in rows]
-                if W is not None:
-                    out.append(W[:n].T @ v + W[n:].T @ q)
-                y[:, cols] = np.vstack(out)
+                y[:, cols] = _impulse_rows(plant, v, q)
                 energy[cols] = mechanical_energy(plant.M, plant.K, v, q)
             if j <= J0:
                 y[:, :m] = start.markov[j - 1]
                 energy[:m] = start.energy[j - 1]
             markov.append(y)
             e_max = np.maximum(e_max, energy)
-            ratio = float(np.sqrt(np.max(energy / np.maximum(e_max, np.finfo(float).tiny))))
+            live = last >= j
+            ratio = float(np.sqrt(np.max(energy[live] / np.maximum(e_max[live], np.finfo(float).tiny))))
             if progress is not None and j % PROGRESS_EVERY == 0:
                 progress(f"impulse response, energy ratio {ratio:.1e}", min(1.0, np.log(ratio) / np.log(tol)))
             if ratio <= tol:
+                decayed = True
                 break
-        else:
+        if not decayed and (horizon is None or int(horizon) > max_periods):
             raise NumericalError(
                 f"impulse response of the {plant.kind} plant has not decayed to {tol:g} in "
                 f"{max_periods} periods ({max_periods * plant.h:g} s; energy ratio {ratio:.2e}): "
                 "is the plant undamped? Raise max_periods or simulate with the stepped plant")
-        Y = np.stack(markov)
-        tail = ratio * float(np.abs(Y).max())
+        Y = np.stack(markov) if markov else np.zeros((0, p, n_in))
+        # cut by the decay: the tail's output error; cut by the horizons: none within them
+        tail = ratio * float(np.abs(Y).max()) if decayed and Y.size else 0.0
         return cls(Y, plant.C_m, plant.C_t, plant.m, plant.n_force, plant.h, plant.kind, tail,
-                   force_basis=plant.force_basis)
+                   force_basis=plant.force_basis, horizon=horizon, load_horizon=load_horizon)
 
     def initial(self) -> np.ndarray:
         """Rest: no past input."""
@@ -731,6 +779,29 @@ def _check_prefix(start: ImpulsePrefix, plant: FullOrderPlant, p: int) -> None:
     if start.state.v.shape[0] != plant.n:
         raise InputError(f"the impulse-response prefix's state has {start.state.v.shape[0]} DOFs, "
                          f"the plant {plant.n}")
+
+
+def _rest_state(plant: FullOrderPlant, k: int):
+    """Rest for ``k`` columns in the plant's own state type."""
+    if plant.kind == "accurate":
+        return plant.stepper.zero_state(k)
+    return np.zeros((2 * plant.n, k))
+
+
+def _impulse_rows(plant: FullOrderPlant, v: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``[C_m q; C_t q; W_rᵀ x]`` of sampled states (the rows of the Markov parameters)."""
+    n = plant.n
+    out = [np.asarray(plant.C_m @ q), np.asarray(plant.C_t @ q)]
+    if plant.W is not None:
+        out.append(plant.W[:n].T @ v + plant.W[n:].T @ q)
+    return np.vstack(out)
+
+
+def _select_columns(state, keep: np.ndarray, accurate: bool):
+    """The columns ``keep`` (a boolean mask) of a plant state."""
+    if accurate:
+        return PlantState(*(np.asfortranarray(a[:, keep]) for a in (state.v, state.q, state.a_free)))
+    return state[:, keep]
 
 
 def _join_states(first: PlantState, second: PlantState) -> PlantState:
@@ -977,6 +1048,7 @@ def simulate_closed_loop(
     n_o = design.n_observer
     forces = push.series(T, h) if push is not None else np.zeros((T, 3))
     _check_push(plant, push)
+    _check_run(plant, T, forces)
     std, Tmap = _noise_model(plant, noise_std)
     rng = np.random.default_rng(seed)
 
@@ -1087,6 +1159,7 @@ def simulate_open_loop(
     T, m = U.shape
     forces = push.series(T, plant.h) if push is not None else np.zeros((T, 3))
     _check_push(plant, push)
+    _check_run(plant, T, forces)
     state = plant.initial()
     y_t = np.empty((T + 1, plant.p_t))
     y_m = np.empty((T + 1, plant.p_m))

@@ -338,6 +338,29 @@ def reference_input(design: LoopDesign, wanted: np.ndarray, limits: ActuatorLimi
     raise InputError(f"reference kind must be 'decoupled' or 'plant', got {kind!r}")
 
 
+def impulse_horizons(scenarios: Sequence[Scenario]) -> tuple[int, int]:
+    """How far the runs of ``scenarios`` use a plant's impulse responses, periods.
+
+    Returns
+    -------
+    horizon : int
+        The longest scenario (every input column's ``Y_j`` for ``j ≤ T``).
+    load_horizon : int
+        The most periods from a push's first sample to the end of its scenario (0: no push);
+        the load columns' ``Y_j`` are used that far only (:class:`~softtrack_cli.simulate.
+        closed_loop.ImpulseResponsePlant`).
+    """
+    horizon = max((sc.T for sc in scenarios), default=0)
+    load_horizon = 0
+    for sc in scenarios:
+        if sc.push is None:
+            continue
+        loaded = np.flatnonzero(np.any(sc.push.series(sc.T, sc.h) != 0.0, axis=1))
+        if loaded.size:
+            load_horizon = max(load_horizon, sc.T - int(loaded[0]))
+    return int(horizon), int(load_horizon)
+
+
 def run_scenario(scenario: Scenario, design: LoopDesign, plant, limits: ActuatorLimits, *,
                  reference: str | None = None,
                  progress: Callable[[str, float], None] | None = None,

@@ -55,7 +55,7 @@ def compute(ctx: StageContext) -> StageOutput:
     from ..errors import InputError
     from ..simulate.closed_loop import ActuatorLimits, FullOrderPlant, ImpulseResponsePlant, force_directions, point_load
     from ..simulate.metrics import scenario_metrics
-    from ..simulate.scenarios import run_baseline, run_scenario, static_gain
+    from ..simulate.scenarios import impulse_horizons, run_baseline, run_scenario, static_gain
     from .assemble_stage import mechanical_from_artifact
     from .bound_stage import impulse_from_artifact
     from .synth_stages import loop_from_artifacts
@@ -94,7 +94,10 @@ def compute(ctx: StageContext) -> StageOutput:
             start = impulse_from_artifact(ctx.inputs["bound"]) if "bound" in ctx.inputs else None
             continued = 0 if start is None else start.periods
             try:
+                # sampled as far as the scenarios use them, and no further
+                horizon, load_horizon = impulse_horizons(scenarios)
                 plant = ImpulseResponsePlant.from_plant(full, tol=cfg.impulse_tol, start=start,
+                                                        horizon=horizon, load_horizon=load_horizon,
                                                         progress=lambda msg, f: progress(msg, 0.05 + 0.25 * f))
             finally:
                 full.close()
@@ -140,9 +143,11 @@ def compute(ctx: StageContext) -> StageOutput:
             f"anti-windup {cfg.anti_windup}"
         )
         if cfg.fast:
+            cut = (f"output error ≤ {plant.tail:.1e} per unit input" if plant.tail > 0
+                   else "the scenarios' length: no truncation error")
             reporter.info(
-                f"simulate: by convolution with {plant.periods} periods of impulse response "
-                f"(output error ≤ {plant.tail:.1e} per unit input)"
+                f"simulate: by convolution with {plant.periods} periods of impulse response ({cut}; "
+                f"the push column {plant.load_horizon} periods)"
                 + (f"; the cables' first {continued} periods are bound's" if continued else "")
             )
         rows = []
@@ -170,7 +175,7 @@ def compute(ctx: StageContext) -> StageOutput:
     payload = {"scenarios": series, "h": float(h), "plant": cfg.plant, "tracked_names": names}
     if cfg.fast:
         payload["impulse"] = {"periods": int(plant.periods), "tail": float(plant.tail),
-                              "periods_from_bound": int(continued)}
+                              "load_periods": int(plant.load_horizon), "periods_from_bound": int(continued)}
     return StageOutput(payload=payload, summary=summary, side_files=[side_files])
 
 
