@@ -21,6 +21,7 @@ import tracemalloc
 
 from softtrack_cli.fem.build import assemble_structure, build_mechanical_model
 from softtrack_cli.mesh.box import beam_body
+from softtrack_cli.threads import thread_limits
 
 MATERIAL = dict(young_modulus=450e3, poisson_ratio=0.45, density=1070.0)
 MODEL = dict(
@@ -92,4 +93,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with thread_limits():  # BLAS and OpenMP on one thread, as the command line runs
+        main()

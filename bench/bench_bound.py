@@ -26,6 +26,7 @@ from softtrack_cli.fem.modal import rayleigh_for_modes
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
 from softtrack_cli.reduction.modal import modal_truncation
 from softtrack_cli.simulate.plant import AccuratePlant
+from softtrack_cli.threads import thread_limits
 
 H = 0.04  # s
 MATERIAL = dict(young_modulus=450e3, poisson_ratio=0.45, density=1070.0)
@@ -154,4 +155,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with thread_limits():  # BLAS and OpenMP on one thread, as the command line runs
+        main()

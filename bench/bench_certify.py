@@ -39,6 +39,7 @@ from softtrack_cli.mesh.trunk import trunk_mesh
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
 from softtrack_cli.reduction.modal import modal_truncation
 from softtrack_cli.simulate.plant import AccuratePlant
+from softtrack_cli.threads import thread_limits
 
 H = 0.04
 MEASURED = ["tip.x", "tip.y", "tip.z", "cable1", "cable2", "cable3", "cable4"]
@@ -188,4 +189,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with thread_limits():  # BLAS and OpenMP on one thread, as the command line runs
+        main()

@@ -28,6 +28,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+from softtrack_cli.threads import thread_limits
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -144,4 +145,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with thread_limits():  # BLAS and OpenMP on one thread, as the command line runs
+        main()

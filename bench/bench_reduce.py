@@ -51,6 +51,7 @@ from softtrack_cli.reduction.norms import h2_errors, impulse_response
 from softtrack_cli.reduction.order import select_order
 from softtrack_cli.reduction.prereduce import lift_irka, prereduce
 from softtrack_cli.reduction.projection import make_reduced_model
+from softtrack_cli.threads import thread_limits
 
 MEASURED = ["tip.x", "tip.y", "tip.z", "cable1", "cable2", "cable3", "cable4"]
 TRACKED = ["tip.x", "tip.y", "tip.z", "saddle = cable1 - cable2 + cable3 - cable4"]
@@ -477,4 +478,5 @@ def pymor_section(system, full, args, irka_cache, bt_models, bt_err) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with thread_limits():  # BLAS and OpenMP on one thread, as the command line runs
+        main()

@@ -52,6 +52,8 @@ import subprocess
 import sys
 import time
 
+from softtrack_cli.threads import thread_limits
+
 #: Seconds between the parent's checks of the child.
 POLL_S: float = 1.0
 
@@ -334,4 +336,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with thread_limits():  # BLAS and OpenMP on one thread, as the command line runs
+        main()

@@ -3,9 +3,10 @@
 Reads the artifacts of the default trunk (``softtrack mesh/assemble/reduce/synth-observer/
 synth-controller configs/trunk.yaml --out OUT``; the Makefile's OUT is ``build/trunk``) and:
 
-1. times 10 s of robot time (250 periods at 25 Hz) of the loop on the accurate plant
-   (generalised-α, 10 substeps) and on the backward-Euler design-model plant, against real
-   time (target ≥ 100×);
+1. times the impulse responses of the accurate plant (generalised-α, with bound's substeps
+   and ρ∞ when ``bound.h5`` is there), from rest and continued from bound's, then 10 s of
+   robot time (250 periods at 25 Hz) of the loop on that plant and on the backward-Euler
+   design-model plant, against real time (target ≥ 100×);
 2. times one period of each plant against one sparse solve with the factor of S
    (``S = M + hD + h²K`` for backward Euler, ``S_α`` for one generalised-α substep; target:
    one backward-Euler step ≤ 1.5 solves, one accurate period ≤ 1.5 × substeps solves);
@@ -26,10 +27,12 @@ from pathlib import Path
 import numpy as np
 
 from softtrack_cli.artifacts import artifact_path, open_artifact
+from softtrack_cli.threads import thread_limits
 from softtrack_cli.simulate.closed_loop import (
     ActuatorLimits,
     FullOrderPlant,
     ImpulseResponsePlant,
+    force_directions,
     point_load,
     simulate_closed_loop,
 )
@@ -42,6 +45,7 @@ from softtrack_cli.simulate.scenarios import (
     static_gain,
 )
 from softtrack_cli.stages.assemble_stage import mechanical_from_artifact
+from softtrack_cli.stages.bound_stage import impulse_from_artifact
 from softtrack_cli.stages.synth_stages import loop_from_artifacts
 
 
@@ -86,8 +90,16 @@ def main() -> None:
     print(f"trunk: n = {mech.n} DOFs (2n = {2 * mech.n}), m = {mech.m}, r = {design.r}, "
           f"tracked {list(names)}, h = {h} s")
 
+    # the plant bound used (its substeps and ρ∞), and its impulse response of the cables
+    prefix, plant_options = None, {}
+    if artifact_path(out, "bound").exists():
+        bound = open_artifact(artifact_path(out, "bound"), "bound")
+        plant_options = {"substeps": int(bound.read("substeps")), "rho_inf": float(bound.read("rho_inf"))}
+        prefix = impulse_from_artifact(bound)
     t0 = time.perf_counter()
-    plant = FullOrderPlant.accurate(mech, h, load=point_load(mech), W=design.reduced.W)
+    # the push below is along y only: one load column (as stage simulate builds it)
+    plant = FullOrderPlant.accurate(mech, h, load=point_load(mech), W=design.reduced.W,
+                                    force_basis=force_directions([np.array([0.0, 1.0, 0.0])]), **plant_options)
     be = FullOrderPlant.backward_euler(mech, h, W=design.reduced.W)
     print(f"plants built (factorisations) in {time.perf_counter() - t0:.2f} s; accurate plant: "
           f"{plant.stepper.substeps} substeps, ρ∞ = {plant.stepper.rho_inf}")
@@ -96,8 +108,15 @@ def main() -> None:
     fast = ImpulseResponsePlant.from_plant(plant)
     t_imp = time.perf_counter() - t0
     print(f"impulse responses of the accurate plant: J = {fast.periods} periods "
-          f"({fast.periods * h:.1f} s), tail {fast.tail:.1e}, computed once in {t_imp:.2f} s "
-          f"({fast.periods * plant.stepper.substeps} solves with {mech.m + 3} right-hand sides)")
+          f"({fast.periods * h:.1f} s), tail {fast.tail:.1e}, computed from rest in {t_imp:.2f} s "
+          f"({fast.periods * plant.stepper.substeps} solves with {mech.m + plant.n_force} right-hand sides)")
+    if prefix is not None and prefix.substeps == plant.stepper.substeps:
+        t0 = time.perf_counter()
+        continued = ImpulseResponsePlant.from_plant(plant, start=prefix)
+        t_cont = time.perf_counter() - t0
+        gap = np.abs(continued.markov - fast.markov).max() / np.abs(fast.markov).max()
+        print(f"    continued from bound's {prefix.periods} periods of the cables: {t_cont:.2f} s "
+              f"(max |ΔY| / max |Y| = {gap:.1e})")
 
     # ---- 1. 10 s of robot time
     T = int(round(10.0 / h))
@@ -170,4 +189,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with thread_limits():  # BLAS and OpenMP on one thread, as the command line runs
+        main()

@@ -46,6 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 from softtrack_cli.artifacts import open_artifact  # noqa: E402
+from softtrack_cli.threads import thread_limits  # noqa: E402
 from softtrack_cli.errors import SofttrackError  # noqa: E402
 from softtrack_cli.lmi import controller as ctl  # noqa: E402
 from softtrack_cli.lmi import observer as obs  # noqa: E402
@@ -223,4 +224,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with thread_limits():  # BLAS and OpenMP on one thread, as the command line runs
+        main()

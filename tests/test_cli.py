@@ -317,8 +317,8 @@ def test_non_watertight_surface(tmp_path, capsys):
 
 _THREADS_PROBE = """
 import json, os, sys
-from softtrack_cli.cli import _blas_limits
-with _blas_limits():
+from softtrack_cli.threads import thread_limits
+with thread_limits():
     import numpy as np, scipy.sparse as sp
     from softtrack_cli.model.linsolve import factorize
     A = sp.random(300, 300, 0.02, format="csc", random_state=1)

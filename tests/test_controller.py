@@ -257,5 +257,5 @@ def test_an_infeasible_33_says_what_to_relax(model, reference):
     """X_t held at t I (condition bound 1.01) leaves (33'') infeasible; the default
     (structured) solver proves it and its refusal names the parameters to relax, as the
     cvxpy path's does."""
-    with pytest.raises(DesignImpossibleError, match="infeasible.*lower α_c .* raise κ_c"):
+    with pytest.raises(DesignImpossibleError, match="infeasible.*lower α_c .* raise κ_c .*condition_bound, now 1.01"):
         design_controller(model, reference, condition_bound=1.01)

@@ -632,7 +632,7 @@ def design_controller(
                 var, rep = _explained(
                     lambda: _solve_structured(loop, R_u, alpha_c, kappa_c, rho_u, w, delta_value,
                                               mu0, condition_bound, solver_options, name),
-                    structure, alpha_c, kappa_c, rho_u)
+                    structure, alpha_c, kappa_c, rho_u, condition_bound)
             except sdp.InaccurateSolveError as exc:
                 if solver != sdp.AUTO:
                     raise
@@ -641,13 +641,13 @@ def design_controller(
                 prob, var, M, Gb = build(mu0)
                 failed = f"structured: {exc.status}"
                 rep = _solve_or_explain(prob, solver, solver_options, name, structure, alpha_c,
-                                        kappa_c, rho_u)
+                                        kappa_c, rho_u, condition_bound)
                 rep = sdp.SolveReport(rep.solver, rep.status, rep.objective, rep.wall_time_s,
                                       rep.options, rep.compile_time_s, rep.solver_time_s,
                                       rep.iterations, (failed,) + tuple(rep.fallbacks))
         else:
             rep = _solve_or_explain(prob, solver, solver_options, name, structure, alpha_c,
-                                    kappa_c, rho_u)
+                                    kappa_c, rho_u, condition_bound)
         if not use_structured:
             sdp.assert_symmetric_value(M, f"controller LMI {name}")
             sdp.assert_symmetric_value(Gb, "controller gain bound")
@@ -897,14 +897,15 @@ def _values(var: dict, structure: str, delta: float, literal_beta: float) -> dic
                 gamma_t=inv["b_gamma"], mu=float(var["mu"]) / t, level=t)
 
 
-def _solve_or_explain(prob, solver, solver_options, name, structure, alpha_c, kappa_c, rho_u):
+def _solve_or_explain(prob, solver, solver_options, name, structure, alpha_c, kappa_c, rho_u,
+                      condition_bound):
     """:func:`~softtrack_cli.lmi.sdp.solve` on the cvxpy problem, failures explained."""
     return _explained(lambda: sdp.solve(prob, solver, options=solver_options,
                                         what=f"controller LMI {name} at α_c = {alpha_c:g}"),
-                      structure, alpha_c, kappa_c, rho_u)
+                      structure, alpha_c, kappa_c, rho_u, condition_bound)
 
 
-def _explained(solve_lmi, structure, alpha_c, kappa_c, rho_u):
+def _explained(solve_lmi, structure, alpha_c, kappa_c, rho_u, condition_bound):
     """Run ``solve_lmi()``; an infeasible or inaccurate solve says which parameter to relax."""
     try:
         return solve_lmi()
@@ -915,12 +916,11 @@ def _explained(solve_lmi, structure, alpha_c, kappa_c, rho_u):
                 "integrator is present (method.md §6): v = (z, 0, 0, 0, z, 0) with "
                 "z = (0, 0, x_i) gives vᵀ M v = α_c x_iᵀ X_3 x_i ≥ 0 for every block-diagonal "
                 "X_t and every gain (integrator_witness); use structure 'full' (33')") from exc
+        relax = (f"lower α_c (now {alpha_c:g}), raise κ_c (now {kappa_c:g}) or the condition "
+                 f"bound of X_t (controller.condition_bound, now {condition_bound:g})")
         if isinstance(exc, sdp.InfeasibleLMIError):
-            raise sdp.InfeasibleLMIError(
-                f"{exc}; lower α_c (now {alpha_c:g}), raise κ_c (now {kappa_c:g}) or lower "
-                "ρ_u") from exc
-        hint = (f" Near the edge of feasibility the solver may fail: lower α_c (now "
-                f"{alpha_c:g}) or raise κ_c (now {kappa_c:g})")
+            raise sdp.InfeasibleLMIError(f"{exc}; {relax}, or lower ρ_u") from exc
+        hint = f" Near the edge of feasibility the solver may fail: {relax}"
         if rho_u > 0:
             hint += (f"; with the effort penalty ρ_u = {rho_u:g} the LMI is badly scaled when "
                      "ρ_u‖K_c‖ is much larger than ‖C̃‖: try a smaller ρ_u")
