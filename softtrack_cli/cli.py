@@ -111,21 +111,28 @@ def run_command(
         "tolerances (exit 4 on drift, 1 if not certified; docs/ci.md)",
     ),
     update: bool = typer.Option(False, "--update", help="with --check: accept the regenerated files into DIR"),
+    jobs: Optional[int] = typer.Option(
+        None, "--jobs", "-j", min=1,
+        help="stages run at once, each in its own process, as soon as their inputs are done "
+        "(default: the number of cores; 1: one after the other in this process)"),
 ) -> None:
     """Run the stages in order, skipping those whose artifacts are up to date (by hash)."""
     from .errors import ConfigError
-    from .pipeline import check_pipeline, run_pipeline
+    from .pipeline import check_pipeline, default_jobs, run_pipeline
     from .ui import Reporter
 
     reporter = Reporter(quiet=quiet, verbose=verbose)
+    jobs = default_jobs() if jobs is None else jobs
     if check_dir is None:
         if update:
             raise ConfigError("--update needs --check DIR (the folder of the committed gains and certificate)")
-        run_pipeline(config, out_dir=out, force=force, reporter=reporter, first=from_stage, last=until_stage)
+        run_pipeline(config, out_dir=out, force=force, reporter=reporter, first=from_stage, last=until_stage,
+                     jobs=jobs)
         return
     if until_stage is not None:
         raise ConfigError("--check regenerates the gains and the certificate: it runs every stage; drop --until")
-    check_pipeline(config, check_dir, out_dir=out, force=force, reporter=reporter, update=update, first=from_stage)
+    check_pipeline(config, check_dir, out_dir=out, force=force, reporter=reporter, update=update, first=from_stage,
+                   jobs=jobs)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,8 +1,10 @@
 """``softtrack run``: every stage in order, each skipped when its artifact is up to date.
 
 Up to date means: the same config sections, input files and upstream artifacts, by content
-hash (not by file times). ``simulate`` runs before ``certify`` here, so a failed
-certificate stops the run with the plots already made.
+hash (not by file times), written by the same softtrack code. ``simulate`` runs before
+``certify`` here, so a failed certificate stops the run with the plots already made. With
+``jobs > 1`` stages that do not read each other run at once, each in a fresh process
+(:func:`run_pipeline`).
 
 ``softtrack run CONFIG --check DIR`` (:func:`check_pipeline`) then compares the regenerated
 gains and certificate with committed ones (:mod:`softtrack_cli.check`, docs/ci.md).
@@ -10,11 +12,15 @@ gains and certificate with committed ones (:mod:`softtrack_cli.check`, docs/ci.m
 
 from __future__ import annotations
 
+import io
+import os
+import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .artifacts import artifact_path
-from .errors import ConfigError, InputError
+from .errors import ConfigError, InputError, SofttrackError
 from .stages import STAGES, StageFailed, run_stage
 
 ORDER = ("mesh", "assemble", "reduce", "bound", "synth-observer", "synth-controller", "simulate", "certify")
@@ -32,9 +38,26 @@ def stage_range(first: str | None, last: str | None) -> list[str]:
     return [s for s in ORDER[i : j + 1] if s in STAGES]
 
 
+def default_jobs() -> int:
+    """Stages run at once by default: the cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def run_pipeline(config: Path, *, out_dir: Path | None, force: bool, reporter: Any,
-                 first: str | None = None, last: str | None = None) -> list[Path]:
+                 first: str | None = None, last: str | None = None, jobs: int = 1) -> list[Path]:
     """Run a range of stages; returns the artifact paths.
+
+    Parameters
+    ----------
+    jobs : int ≥ 1
+        Stages run at once. With more than one, a stage starts, in a process of its own, as
+        soon as the stages it reads are done (bound beside the two syntheses, certify beside
+        simulate); each stage's messages are printed whole, in pipeline order, when it ends.
+        The artifacts are the same as with one (every stage reads only artifacts, and BLAS
+        runs on one thread in each process).
 
     Raises
     ------
@@ -45,23 +68,123 @@ def run_pipeline(config: Path, *, out_dir: Path | None, force: bool, reporter: A
     from .config import load_config
     from .stages import out_dir_for
 
+    if isinstance(jobs, bool) or int(jobs) != jobs or jobs < 1:
+        raise ConfigError(f"--jobs must be an integer ≥ 1, got {jobs!r}")
     cfg, _ = load_config(Path(config))
     out = out_dir_for(cfg, Path(config), out_dir)
-    written, deferred = [], None
-    for stage in stage_range(first, last):
-        try:
-            written.append(run_stage(stage, config, out_dir=out, force=force, reporter=reporter))
-        except StageFailed as exc:
-            deferred = exc
-            written.append(artifact_path(out, stage))
+    stages = stage_range(first, last)
+    if jobs > 1 and len(stages) > 1:
+        written, deferred = _run_parallel(stages, cfg, Path(config), out, force, reporter, int(jobs))
+    else:
+        written, deferred = [], None
+        for stage in stages:
+            try:
+                written.append(run_stage(stage, config, out_dir=out, force=force, reporter=reporter))
+            except StageFailed as exc:
+                deferred = exc
+                written.append(artifact_path(out, stage))
     summary(out, reporter)
     if deferred is not None:
         raise deferred
     return written
 
 
+class StageError(SofttrackError):
+    """A stage's error, carried back from the process it ran in (same message, same exit)."""
+
+    def __init__(self, message: str, exit_code: int) -> None:
+        super().__init__(message)
+        self.exit_code = int(exit_code)
+
+
+@dataclass(frozen=True)
+class _StageRun:
+    """What a stage run in its own process sends back (plain values, always picklable)."""
+
+    path: str | None
+    stdout: str
+    stderr: str
+    error: str | None = None
+    exit_code: int = 0
+    failed_verdict: bool = False
+
+
+def _stage_in_process(stage: str, config: str, out: str, force: bool, quiet: bool, verbose: bool,
+                      width: int, terminal: bool) -> _StageRun:
+    """Run one stage with its messages captured (the body of a worker process)."""
+    from .threads import thread_limits
+    from .ui import Reporter
+
+    stdout, stderr = io.StringIO(), io.StringIO()
+    reporter = Reporter(quiet=quiet, verbose=verbose, file=stdout, error_file=stderr, width=width,
+                        terminal=terminal)
+    with thread_limits():
+        try:
+            path = run_stage(stage, Path(config), out_dir=Path(out), force=force, reporter=reporter)
+        except StageFailed as exc:
+            return _StageRun(str(artifact_path(Path(out), stage)), stdout.getvalue(), stderr.getvalue(),
+                             str(exc), exc.exit_code, failed_verdict=True)
+        except SofttrackError as exc:
+            return _StageRun(None, stdout.getvalue(), stderr.getvalue(), str(exc), exc.exit_code)
+    return _StageRun(str(path), stdout.getvalue(), stderr.getvalue())
+
+
+def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: bool, reporter: Any,
+                  jobs: int) -> tuple[list[Path], StageFailed | None]:
+    """:func:`run_pipeline` with up to ``jobs`` stages at once (each in a fresh process)."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    needs = {s: {u for u in STAGES[s].upstream(cfg) if u in stages} for s in stages}
+    console = getattr(reporter, "console", None)
+    options = (str(config), str(out), bool(force), bool(getattr(reporter, "quiet", False)),
+               bool(getattr(reporter, "verbose", False)), int(getattr(console, "width", 100)),
+               bool(getattr(console, "is_terminal", False)))
+    results: dict[str, _StageRun] = {}
+    printed = 0
+    stop = False
+    # spawn: fresh processes, so no solver thread state is inherited through a fork
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        running: dict[Any, str] = {}
+        while True:
+            if not stop:
+                started = set(results) | set(running.values())
+                for s in stages:
+                    ok = all(u in results and results[u].error is None or
+                             u in results and results[u].failed_verdict for u in needs[s])
+                    if s not in started and ok and len(running) < jobs:
+                        running[pool.submit(_stage_in_process, s, *options)] = s
+            if not running:
+                break
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                stage = running.pop(future)
+                results[stage] = future.result()
+                if results[stage].error is not None and not results[stage].failed_verdict:
+                    stop = True
+            while printed < len(stages) and stages[printed] in results:  # in pipeline order
+                run = results[stages[printed]]
+                sys.stdout.write(run.stdout)
+                sys.stderr.write(run.stderr)
+                printed += 1
+            sys.stdout.flush()
+    for s in stages[printed:]:  # after a failure: the stages that did run, still in order
+        if s in results:
+            sys.stdout.write(results[s].stdout)
+            sys.stderr.write(results[s].stderr)
+    for s in stages:
+        run = results.get(s)
+        if run is not None and run.error is not None and not run.failed_verdict:
+            raise StageError(run.error, run.exit_code)
+    missing = [s for s in stages if s not in results]
+    if missing:  # cannot happen without an error above: every stage's inputs were run first
+        raise StageError(f"stages not run: {', '.join(missing)}", 1)
+    deferred = next((StageFailed(results[s].error) for s in stages if results[s].failed_verdict), None)
+    return [Path(results[s].path) for s in stages], deferred
+
+
 def check_pipeline(config: Path, check_dir: Path, *, out_dir: Path | None, force: bool, reporter: Any,
-                   update: bool = False, first: str | None = None) -> Any:
+                   update: bool = False, first: str | None = None, jobs: int = 1) -> Any:
     """``softtrack run --check DIR``: regenerate, then compare with the committed files.
 
     Runs every stage (from ``first``) as :func:`run_pipeline` does, then compares the
@@ -100,7 +223,7 @@ def check_pipeline(config: Path, check_dir: Path, *, out_dir: Path | None, force
     out = out_dir_for(cfg, Path(config), out_dir)
     failed = None
     try:
-        run_pipeline(config, out_dir=out, force=force, reporter=reporter, first=first)
+        run_pipeline(config, out_dir=out, force=force, reporter=reporter, first=first, jobs=jobs)
     except StageFailed as exc:
         failed = exc
     result = None

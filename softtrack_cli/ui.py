@@ -28,10 +28,16 @@ def print_error(message: str) -> None:
 class Reporter:
     """What a stage tells the user: info lines, tables and progress, honouring --quiet/--verbose."""
 
-    def __init__(self, quiet: bool = False, verbose: bool = False) -> None:
+    def __init__(self, quiet: bool = False, verbose: bool = False, *, file=None, error_file=None,
+                 width: int | None = None, terminal: bool | None = None) -> None:
+        """``file``, ``error_file``: where the lines and the warnings go (default: standard
+        output and standard error); ``width``, ``terminal``: the console's, when writing to a
+        buffer for another process to print (``softtrack run`` with parallel stages)."""
         self.quiet = quiet
         self.verbose = verbose
-        self.console = Console(highlight=False, soft_wrap=True)
+        self.console = Console(highlight=False, soft_wrap=True, file=file, width=width, force_terminal=terminal)
+        self._errors = (_stderr if error_file is None else
+                        Console(file=error_file, highlight=False, soft_wrap=True, width=width, force_terminal=terminal))
 
     def info(self, message: str) -> None:
         """A normal line (hidden by --quiet)."""
@@ -45,7 +51,7 @@ class Reporter:
 
     def warn(self, message: str) -> None:
         """A warning (shown even with --quiet, on stderr)."""
-        _stderr.print(f"[yellow]warning:[/] {escape(message)}", markup=True, highlight=False)
+        self._errors.print(f"[yellow]warning:[/] {escape(message)}", markup=True, highlight=False)
 
     def table(self, title: str, columns: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
         """A small table."""

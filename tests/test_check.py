@@ -190,7 +190,7 @@ def test_not_certified_exits_1_and_update_refuses(committed, tmp_path, monkeypat
     out = tmp_path / "out"
     shutil.copytree(first, out)
 
-    def fake_run(config, *, out_dir, force, reporter, first=None, last=None):
+    def fake_run(config, *, out_dir, force, reporter, first=None, last=None, jobs=1):
         raise StageFailed("certify: not certified for the robot (design-model)")
 
     monkeypatch.setattr(pipeline, "run_pipeline", fake_run)

@@ -230,3 +230,49 @@ def test_rerun_gives_the_same_artifacts(reduced):
             main([stage, str(config), "--out", str(out), "--force", "-q"])
         assert info.value.code == 0
         assert open_artifact(out / name, stage).content_hash == before, stage
+
+
+def test_parallel_run_gives_the_sequential_artifacts_and_messages_in_order(reduced, tmp_path, capsys):
+    """``run --jobs 2`` (stages in processes of their own, as soon as their inputs are done)
+    writes the artifacts one job writes, by content hash, and prints each stage's messages
+    whole and in pipeline order."""
+    from softtrack_cli.artifacts import ARTIFACT_FILES
+    from softtrack_cli.pipeline import ORDER
+
+    _, _, out = reduced  # made stage by stage, one process
+    config = out.parent / "beam.yaml"
+    work = tmp_path / "parallel"
+    with pytest.raises(SystemExit) as info:
+        main(["run", str(config), "--out", str(work), "--jobs", "2"])
+    assert info.value.code == 0
+    stdout = capsys.readouterr().out
+    for stage, name in ARTIFACT_FILES.items():
+        assert open_artifact(work / name, stage).content_hash == open_artifact(out / name, stage).content_hash, stage
+    wrote = [stdout.index(f"{stage}: wrote ") for stage in ORDER]
+    assert wrote == sorted(wrote)
+    assert stdout.index("synth-observer: wrote") > stdout.index("bound: wrote")  # its messages follow bound's
+
+
+def test_a_failing_stage_in_a_parallel_run_stops_it_cleanly(reduced, tmp_path, capsys):
+    """bound fails in its own process while the syntheses may run beside it: the run exits
+    with bound's code and located message, no traceback, starts nothing that reads bound, and
+    leaves no half-written file."""
+    import yaml
+
+    _, _, out = reduced
+    data = yaml.safe_load((CONFIGS / "beam.yaml").read_text())
+    data["bound"]["f_max"] = 20.0  # above the 12.5 Hz Nyquist frequency of h = 0.04 s
+    config = tmp_path / "beam.yaml"
+    config.write_text(yaml.safe_dump(data))
+    work = tmp_path / "out"
+    work.mkdir()
+    for name in ("mesh.h5", "model.h5", "reduced.h5"):
+        shutil.copy(out / name, work / name)
+    with pytest.raises(SystemExit) as info:
+        main(["run", str(config), "--out", str(work), "--jobs", "2", "-q"])
+    err = capsys.readouterr().err
+    assert info.value.code == 2, err
+    assert "Traceback" not in err and "[bound -> f_max]" in err and "Nyquist" in err
+    assert not (work / "bound.h5").exists()
+    assert not (work / "simulation.h5").exists() and not (work / "certificate.h5").exists()
+    assert [p.name for p in work.iterdir() if p.suffix == ".tmp" or p.name.startswith(".")] == []
