@@ -12,6 +12,7 @@ gains and certificate with committed ones (:mod:`softtrack_cli.check`, docs/ci.m
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import sys
@@ -144,7 +145,9 @@ def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: b
     printed = 0
     stop = False
     # spawn: fresh processes, so no solver thread state is inherited through a fork
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+    status = reporter.status("starting") if hasattr(reporter, "status") else contextlib.nullcontext(None)
+    with (ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool,
+          status as show):
         running: dict[Any, str] = {}
         while True:
             if not stop:
@@ -156,6 +159,8 @@ def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: b
                         running[pool.submit(_stage_in_process, s, *options)] = s
             if not running:
                 break
+            if show is not None:
+                show(f"running {', '.join(s for s in stages if s in running.values())}")
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for future in finished:
                 stage = running.pop(future)

@@ -65,6 +65,16 @@ class Reporter:
         self.console.print(table)
 
     @contextlib.contextmanager
+    def status(self, text: str) -> Iterator[Callable[[str], None]]:
+        """A one-line status (a terminal only, not with --quiet); yields ``update(text)``.
+        Lines printed meanwhile appear above it."""
+        if self.quiet or not self.console.is_terminal:
+            yield lambda _text: None
+            return
+        with self.console.status(text) as line:
+            yield line.update
+
+    @contextlib.contextmanager
     def progress(self, description: str) -> Iterator[ProgressCallback]:
         """A progress bar; yields ``callback(message, fraction)`` for the core to call.
 
