@@ -141,7 +141,13 @@ def main(argv: list[str] | None = None) -> None:
 
     try:
         with thread_limits():
-            app(args=argv, standalone_mode=False)
+            # outside standalone mode typer returns, not raises, the exit code of a typer.Exit
+            # and of Ctrl-C (130)
+            code = app(args=argv, standalone_mode=False)
+        if code == 130:
+            raise KeyboardInterrupt
+        if isinstance(code, int) and not isinstance(code, bool) and code != 0:
+            sys.exit(code)
     except SofttrackError as exc:
         print_error(str(exc))
         sys.exit(exc.exit_code)
@@ -151,7 +157,7 @@ def main(argv: list[str] | None = None) -> None:
         print_error("aborted")
         sys.exit(130)
     except KeyboardInterrupt:
-        print_error("interrupted; no artifact was written")
+        print_error("interrupted: the running stage(s) wrote nothing (finished stages keep their artifacts)")
         sys.exit(130)
     except Exception as exc:  # click usage errors and anything unexpected
         if callable(getattr(exc, "show", None)) and isinstance(getattr(exc, "exit_code", None), int):

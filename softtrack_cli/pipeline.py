@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import signal
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -119,15 +120,25 @@ def _stage_in_process(stage: str, config: str, out: str, force: bool, quiet: boo
     stdout, stderr = io.StringIO(), io.StringIO()
     reporter = Reporter(quiet=quiet, verbose=verbose, file=stdout, error_file=stderr, width=width,
                         terminal=terminal)
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C stops the stage cleanly
     with thread_limits():
         try:
             path = run_stage(stage, Path(config), out_dir=Path(out), force=force, reporter=reporter)
+        except KeyboardInterrupt:
+            return _StageRun(None, stdout.getvalue(), stderr.getvalue(), "interrupted", 130)
         except StageFailed as exc:
             return _StageRun(str(artifact_path(Path(out), stage)), stdout.getvalue(), stderr.getvalue(),
                              str(exc), exc.exit_code, failed_verdict=True)
         except SofttrackError as exc:
             return _StageRun(None, stdout.getvalue(), stderr.getvalue(), str(exc), exc.exit_code)
+        finally:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
     return _StageRun(str(path), stdout.getvalue(), stderr.getvalue())
+
+
+def _ignore_interrupts() -> None:
+    """A worker waiting for its next stage ignores Ctrl-C (the parent stops the run)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: bool, reporter: Any,
@@ -146,7 +157,8 @@ def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: b
     stop = False
     # spawn: fresh processes, so no solver thread state is inherited through a fork
     status = reporter.status("starting") if hasattr(reporter, "status") else contextlib.nullcontext(None)
-    with (ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool,
+    with (ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                              initializer=_ignore_interrupts) as pool,
           status as show):
         running: dict[Any, str] = {}
         while True:
@@ -179,6 +191,8 @@ def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: b
             sys.stderr.write(results[s].stderr)
     for s in stages:
         run = results.get(s)
+        if run is not None and run.exit_code == 130 and run.path is None:
+            raise KeyboardInterrupt
         if run is not None and run.error is not None and not run.failed_verdict:
             raise StageError(run.error, run.exit_code)
     missing = [s for s in stages if s not in results]

@@ -345,3 +345,39 @@ def test_blas_and_openmp_run_on_one_thread_unless_the_user_chose(user_threads):
     assert pools, "no BLAS found"
     expected = 1 if user_threads is None else min(int(user_threads), os.cpu_count() or 1)
     assert {n for _, n in pools} == {expected}, pools
+
+
+def test_ctrl_c_exits_130_with_a_message(monkeypatch, capsys):
+    """Ctrl-C (which typer turns into a returned exit code 130 outside standalone mode) is
+    exit 130 and one message, not a silent success."""
+    from softtrack_cli import pipeline
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "run_pipeline", interrupted)
+    code, _, err = run_cli(capsys, "run", str(CONFIGS / "beam.yaml"), "--out", "unused")
+    assert code == 130 and "interrupted" in err and "Traceback" not in err
+
+
+def test_ctrl_c_during_a_parallel_run_stops_every_stage_cleanly(tmp_path):
+    """SIGINT to the whole process group (a terminal's Ctrl-C) during ``run --jobs 2``: exit
+    130, one message, no traceback from the worker processes, no temporary file."""
+    import os
+    import signal
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "softtrack_cli", "run", str(CONFIGS / "beam.yaml"), "--out", str(tmp_path), "-q",
+         "--jobs", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.time() + 60
+    while not (tmp_path / "reduced.h5").exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)  # interrupt once bound and the observer run side by side
+    time.sleep(0.3)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert [p.name for p in tmp_path.iterdir() if p.suffix == ".tmp" or p.name.startswith(".")] == []
