@@ -112,8 +112,16 @@ def main() -> None:
     args = parser.parse_args()
     folder = Path(args.artifacts)
     _ensure_artifacts(folder)
-    out = Path(args.save) if args.save else Path(tempfile.mkdtemp(prefix="softtrack-plots-"))
-    out.mkdir(parents=True, exist_ok=True)
+    if args.save:
+        Path(args.save).mkdir(parents=True, exist_ok=True)
+        _bench(folder, Path(args.save), args.repeats)
+    else:  # the PNGs go with the temporary folder
+        with tempfile.TemporaryDirectory(prefix="softtrack-plots-") as tmp:
+            _bench(folder, Path(tmp), args.repeats)
+
+
+def _bench(folder: Path, out: Path, repeats: int) -> None:
+    """Time every figure of ``folder``'s artifacts, drawn into ``out``; print the table."""
 
     t0 = time.perf_counter()
     import matplotlib.figure  # noqa: F401  (the import a pipeline run pays once)
@@ -122,7 +130,7 @@ def main() -> None:
 
     first: dict[str, float] = {}
     best: dict[str, float] = {}
-    for p in range(1 + max(args.repeats, 0)):
+    for p in range(1 + max(repeats, 0)):
         for name, call in jobs:
             t = time.perf_counter()
             call()

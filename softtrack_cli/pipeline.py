@@ -147,6 +147,7 @@ def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: b
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+    jobs = min(jobs, len(stages))
     needs = {s: {u for u in STAGES[s].upstream(cfg) if u in stages} for s in stages}
     console = getattr(reporter, "console", None)
     options = (str(config), str(out), bool(force), bool(getattr(reporter, "quiet", False)),
