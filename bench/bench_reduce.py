@@ -1,6 +1,6 @@
 """Benchmark of stage ``reduce`` on the default trunk (method.md §3, Table I analogue).
 
-Run: ``OPENBLAS_NUM_THREADS=1 PYTHONPATH=. /work/venv/bin/python bench/bench_reduce.py``
+Run: ``PYTHONPATH=. /work/venv/bin/python bench/bench_reduce.py`` (BLAS and OpenMP on one thread, as the CLI)
 (options: ``--orders``, ``--modes``, ``--pymor auto|full|coarse|off``, ``--pymor-refine``,
 ``--pymor-budget``, ``--prereduce on|off``; ``--help``).
 

@@ -1,6 +1,6 @@
 """Benchmark of stage ``reduce`` on a 100k-node trunk (method.md §2, §3): IRKA at r = 6.
 
-Run: ``OPENBLAS_NUM_THREADS=1 PYTHONPATH=. /work/venv/bin/python bench/bench_reduce_large.py``
+Run: ``PYTHONPATH=. /work/venv/bin/python bench/bench_reduce_large.py`` (BLAS and OpenMP on one thread, as the CLI)
 (options: ``--refine`` (default 4.4: about 99k nodes, 590k states), ``--order``,
 ``--budget`` (s, wall), ``--max-memory`` (GB), ``--irka-max-iter``, ``--prereduce``,
 ``--shifted-lu``; ``--help``).
