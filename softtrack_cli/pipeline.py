@@ -166,8 +166,8 @@ def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: b
             if not stop:
                 started = set(results) | set(running.values())
                 for s in stages:
-                    ok = all(u in results and results[u].error is None or
-                             u in results and results[u].failed_verdict for u in needs[s])
+                    ok = all(u in results and (results[u].error is None or results[u].failed_verdict)
+                             for u in needs[s])
                     if s not in started and ok and len(running) < jobs:
                         running[pool.submit(_stage_in_process, s, *options)] = s
             if not running:

@@ -333,12 +333,6 @@ def _impulse_projection(simulator, U: np.ndarray, proj: _Projector, progress) ->
             energy[t] = simulator.energy(state)
             if progress is not None and t % 25 == 0:
                 progress("bound: impulse response", t / T)
-    elif hasattr(simulator, "iterate"):
-        for t, x in enumerate(simulator.iterate(np.zeros((nx, m)), pulses)):
-            if t:
-                Xall[:, t - 1] = np.asarray(x).reshape(nx, m)
-            if progress is not None and t % 25 == 0:
-                progress("bound: impulse response", t / T)
     else:
         states = simulator.simulate(np.zeros((nx, m)), pulses)
         Xall[:] = np.asarray(states[1:]).transpose(1, 0, 2)

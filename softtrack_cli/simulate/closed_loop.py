@@ -323,6 +323,12 @@ def force_coordinates(basis: np.ndarray, force: np.ndarray | None, where: str) -
     return c
 
 
+def first_load_period(forces: np.ndarray) -> int | None:
+    """The first period of ``forces`` ((T, 3), N) with a nonzero force, or None."""
+    loaded = np.flatnonzero(np.any(np.asarray(forces) != 0.0, axis=1))
+    return int(loaded[0]) if loaded.size else None
+
+
 def _check_run(plant, T: int, forces: np.ndarray) -> None:
     """A plant that covers only some runs (the horizons of :class:`ImpulseResponsePlant`)
     refuses the others."""
@@ -623,9 +629,9 @@ class ImpulseResponsePlant:
         if self.horizon is not None and T > self.horizon:
             raise InputError(f"impulse-response plant: a run of {T} periods is longer than the "
                              f"{self.horizon} its responses were sampled for")
-        loaded = np.flatnonzero(np.any(np.asarray(forces) != 0.0, axis=1))
-        if loaded.size and self.load_horizon is not None and T - loaded[0] > self.load_horizon:
-            raise InputError(f"impulse-response plant: the load acts {T - loaded[0]} periods before "
+        k0 = first_load_period(forces)
+        if k0 is not None and self.load_horizon is not None and T - k0 > self.load_horizon:
+            raise InputError(f"impulse-response plant: the load acts {T - k0} periods before "
                              f"the run ends, its responses were sampled for {self.load_horizon}")
 
     @property

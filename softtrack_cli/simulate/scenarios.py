@@ -36,6 +36,7 @@ from .closed_loop import (
     ActuatorLimits,
     ClosedLoopResult,
     Push,
+    first_load_period,
     simulate_closed_loop,
     simulate_open_loop,
 )
@@ -355,9 +356,9 @@ def impulse_horizons(scenarios: Sequence[Scenario]) -> tuple[int, int]:
     for sc in scenarios:
         if sc.push is None:
             continue
-        loaded = np.flatnonzero(np.any(sc.push.series(sc.T, sc.h) != 0.0, axis=1))
-        if loaded.size:
-            load_horizon = max(load_horizon, sc.T - int(loaded[0]))
+        k0 = first_load_period(sc.push.series(sc.T, sc.h))
+        if k0 is not None:
+            load_horizon = max(load_horizon, sc.T - k0)
     return int(horizon), int(load_horizon)
 
 

@@ -146,8 +146,8 @@ def compute(ctx: StageContext) -> StageOutput:
             cut = (f"output error ≤ {plant.tail:.1e} per unit input" if plant.tail > 0
                    else "the scenarios' length: no truncation error")
             reporter.info(
-                f"simulate: by convolution with {plant.periods} periods of impulse response ({cut}; "
-                f"the push column {plant.load_horizon} periods)"
+                f"simulate: by convolution with {plant.periods} periods of impulse response ({cut}"
+                + (f"; the push column {plant.load_horizon} periods" if plant.n_force else "") + ")"
                 + (f"; the cables' first {continued} periods are bound's" if continued else "")
             )
         rows = []
