@@ -1,16 +1,21 @@
 """The cable matrix ``H`` (method.md §2), with SoftRobots ``CableConstraint`` semantics.
 
-Cable ``i`` is a polyline ``p_0 … p_k``. The pulling point ``p_0`` is fixed (the motor);
-``p_1 … p_k`` are attached to the body by barycentric coordinates ``β`` in the tetrahedra
-that contain them, so ``dp_j = Σ_a β_ja dq_{node a}``. With unit tangents
+Cable ``i`` is a polyline ``p_0 … p_k``. With ``has_pull_point`` (SoftRobots' default,
+``hasPullPoint=true``) the pulling point ``p_0`` is fixed in space (the motor) and
+``p_1 … p_k`` are attached to the body; without it ``p_0`` is the first point of the cable
+and is attached to the body like the others (``hasPullPoint=false``: the cable starts on
+the body). Attached points follow the body by barycentric coordinates ``β`` in their
+element (:func:`..mesh.locate.attach_points`: the containing element, or for a point
+outside the nearest one, extrapolated as SOFA's ``BarycentricMapping`` does), so
+``dp_j = Σ_a β_ja dq_{node a}``. With unit tangents
 ``t_j = (p_{j+1} − p_j) / ‖p_{j+1} − p_j‖`` of the segments, the cable's length is
 ``L = Σ_j ‖p_{j+1} − p_j‖`` and its shortening, linearised at rest,
 
     δ_i = −Σ_j t_jᵀ (dp_{j+1} − dp_j) = −dL,
 
 so row ``i`` of ``H`` is ``−∂L/∂q``: the attached point ``p_j`` contributes
-``−(t_{j−1} − t_j)`` (``t_k`` := 0 at the cable's end) spread on its tetrahedron's nodes by
-``β_j``. ``f = Hᵀ λ`` is the force of tension ``λ`` on the nodes and does work
+``−(t_{j−1} − t_j)`` (``t_k`` := 0 at the cable's end, ``t_{−1}`` := 0 for an attached
+``p_0``) spread on its tetrahedron's nodes by ``β_j``. ``f = Hᵀ λ`` is the force of tension ``λ`` on the nodes and does work
 ``fᵀ dq = λ δ``: a pulled cable (``λ > 0``) shortens.
 """
 
@@ -22,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import InputError
-from ..mesh.locate import locate_points
+from ..mesh.locate import attach_points
 from ..mesh.types import BodyMesh, Cable
 
 #: Shortest admissible cable segment relative to the mesh's bounding-box diagonal: a shorter
@@ -42,20 +47,34 @@ class AttachedCable:
     ----------
     name : str
     points : (k+1, 3) float, m
-        ``points[0]`` is the fixed pulling point.
-    tet_index : (k,) int64
-        Tetrahedron of each attached point ``points[1:]``.
-    barycentric : (k, 4) float
-        Barycentric coordinates of ``points[1:]`` in those tetrahedra.
+        ``points[0]`` is the pulling point.
+    tet_index : (k,) or (k+1,) int64
+        Tetrahedron of each attached point: ``points[1:]``, or every point when the pulling
+        point is attached too (``has_pull_point`` false).
+    barycentric : (k, 4) or (k+1, 4) float
+        Barycentric coordinates of the attached points in those tetrahedra.
+    has_pull_point : bool
+        ``points[0]`` fixed in space (True) or attached to the body (False).
+    distance : (k,) or (k+1,) float, m
+        Distance of each attached point to the body (0 inside).
     """
 
     name: str
     points: np.ndarray
     tet_index: np.ndarray
     barycentric: np.ndarray
+    has_pull_point: bool = True
+    distance: np.ndarray | None = None
+
+    @property
+    def first_attached(self) -> int:
+        """Index in ``points`` of the first attached point (1, or 0 without a pull point)."""
+        return 1 if self.has_pull_point else 0
 
 
-def attach_cable(nodes: np.ndarray, tets: np.ndarray, cable: Cable) -> AttachedCable:
+def attach_cable(
+    nodes: np.ndarray, tets: np.ndarray, cable: Cable, tolerance: float | None = None
+) -> AttachedCable:
     """Locate a cable's attached points in the mesh.
 
     Parameters
@@ -63,6 +82,8 @@ def attach_cable(nodes: np.ndarray, tets: np.ndarray, cable: Cable) -> AttachedC
     nodes : (N, 3) float, m
     tets : (E, 4) int
     cable : Cable
+    tolerance : float, optional, m
+        Attachment tolerance of points outside the body (:func:`..mesh.locate.attach_points`).
 
     Returns
     -------
@@ -72,7 +93,8 @@ def attach_cable(nodes: np.ndarray, tets: np.ndarray, cable: Cable) -> AttachedC
     ------
     InputError
         If the cable has fewer than two points, a degenerate segment, or an attached point
-        outside the body (the message names the cable).
+        farther outside the body than the tolerance (the message names the cable; an
+        :class:`..mesh.locate.AttachmentError` with the point's index in ``points``).
     """
     pts = np.asarray(cable.points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 2:
@@ -89,8 +111,11 @@ def attach_cable(nodes: np.ndarray, tets: np.ndarray, cable: Cable) -> AttachedC
             f"cable '{cable.name}': segment {j} (points {j} -> {j + 1}) has length {seg[j]:.3e} m; "
             "consecutive cable points must be distinct"
         )
-    tet_index, bary = locate_points(nodes, tets, pts[1:], label=f"cable '{cable.name}' attached point")
-    return AttachedCable(cable.name, pts, tet_index, bary)
+    first = 1 if cable.has_pull_point else 0
+    att = attach_points(
+        nodes, tets, pts[first:], tolerance=tolerance, label=f"cable '{cable.name}' point", index_offset=first
+    )
+    return AttachedCable(cable.name, pts, att.tet_index, att.barycentric, cable.has_pull_point, att.distance)
 
 
 def cable_length(
@@ -105,7 +130,7 @@ def cable_length(
     cable : AttachedCable
     displacement : (3N,) float, m, optional
         Nodal displacements ``q`` (DOF ``3 * node + axis``); attached points move by
-        barycentric interpolation, the pulling point stays.
+        barycentric interpolation, a fixed pulling point stays.
 
     Returns
     -------
@@ -115,7 +140,7 @@ def cable_length(
     pts = cable.points.copy()
     if displacement is not None:
         u = np.asarray(displacement, dtype=float).reshape(-1, 3)
-        pts[1:] += np.einsum("ka,kai->ki", cable.barycentric, u[tets[cable.tet_index]])
+        pts[cable.first_attached:] += np.einsum("ka,kai->ki", cable.barycentric, u[tets[cable.tet_index]])
     return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
 
 
@@ -135,8 +160,10 @@ def cable_row(tets: np.ndarray, cable: AttachedCable, n_nodes: int) -> sp.csr_ma
     """
     seg = np.diff(cable.points, axis=0)
     tangents = seg / np.linalg.norm(seg, axis=1, keepdims=True)  # (k, 3): t_0 .. t_{k-1}
-    outgoing = np.vstack([tangents[1:], np.zeros((1, 3))])  # t_j for attached point j = 1..k
-    dL_dp = tangents - outgoing  # ∂L/∂p_j = t_{j-1} - t_j, (k, 3)
+    zero = np.zeros((1, 3))
+    incoming = np.vstack([zero, tangents])  # t_{j-1} for point j = 0..k (none into p_0)
+    outgoing = np.vstack([tangents, zero])  # t_j for point j = 0..k (none out of p_k)
+    dL_dp = (incoming - outgoing)[cable.first_attached:]  # ∂L/∂p_j = t_{j-1} - t_j
     coeff = -cable.barycentric[:, :, None] * dL_dp[:, None, :]  # (k, 4, 3)
     node = tets[cable.tet_index]  # (k, 4)
     cols = (3 * node[:, :, None] + np.arange(3)[None, None, :]).ravel()
@@ -155,7 +182,7 @@ def cable_matrix(
     Parameters
     ----------
     mesh : BodyMesh
-        With at least one cable.
+        With at least one cable; its ``attach_tolerance`` applies to points outside.
     free_dofs : (n,) int
         Indices ``3 * node + axis`` of the free DOFs.
 
@@ -172,8 +199,8 @@ def cable_matrix(
     Raises
     ------
     InputError
-        No cables, duplicate names, a cable not inside the body, or a cable that acts on
-        fixed nodes only.
+        No cables, duplicate names, a cable point too far outside the body, or a cable that
+        acts on fixed nodes only.
     """
     if not mesh.cables:
         raise InputError("mesh: no cables; at least one cable is needed to actuate the body")
@@ -182,7 +209,7 @@ def cable_matrix(
         dup = sorted({n for n in names if names.count(n) > 1})
         raise InputError(f"mesh: duplicate cable names {dup}")
     n_nodes = len(mesh.nodes)
-    attached = tuple(attach_cable(mesh.nodes, mesh.tets, c) for c in mesh.cables)
+    attached = tuple(attach_cable(mesh.nodes, mesh.tets, c, mesh.attach_tolerance) for c in mesh.cables)
     full = sp.vstack([cable_row(mesh.tets, c, n_nodes) for c in attached]).tocsr()
     H = full[:, np.asarray(free_dofs)].tocsr()
     H.sort_indices()

@@ -3,7 +3,8 @@
 Base rows, each a linear function of the free-DOF displacement ``q``:
 
 - ``<marker>.x``, ``<marker>.y``, ``<marker>.z``: the displacement (m) of a marker point,
-  interpolated barycentrically in the tetrahedron that contains it;
+  interpolated barycentrically in its tetrahedron (the one containing it, or for a point
+  outside the nearest one, extrapolated as SOFA's ``BarycentricMapping`` does);
 - ``<cable>``: the cable's shortening (m), a row of ``H`` (what a motor encoder measures).
 
 Derived rows are linear combinations of rows already defined, written as a string
@@ -27,7 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import InputError
-from ..mesh.locate import locate_points
+from ..mesh.locate import attach_points
 from ..mesh.types import BodyMesh
 
 #: Axis suffixes of marker rows.
@@ -188,7 +189,8 @@ def marker_rows(mesh: BodyMesh, free_dofs: np.ndarray) -> OutputRows:
     Raises
     ------
     InputError
-        For duplicate marker names or a marker outside the body.
+        For duplicate marker names or a marker farther outside the body than
+        ``mesh.attach_tolerance``.
     """
     names = [mk.name for mk in mesh.markers]
     if len(set(names)) != len(names):
@@ -199,12 +201,14 @@ def marker_rows(mesh: BodyMesh, free_dofs: np.ndarray) -> OutputRows:
     points = np.vstack([np.asarray(mk.point, dtype=float).reshape(1, 3) for mk in mesh.markers])
     rows_out, cols_out, vals_out = [], [], []
     for k, mk in enumerate(mesh.markers):
-        tet, bary = locate_points(mesh.nodes, mesh.tets, points[k : k + 1], label=f"marker '{mk.name}'")
-        node = mesh.tets[tet[0]]
+        att = attach_points(
+            mesh.nodes, mesh.tets, points[k : k + 1], tolerance=mesh.attach_tolerance, label=f"marker '{mk.name}'"
+        )
+        node = mesh.tets[att.tet_index[0]]
         for axis in range(3):
             rows_out.append(np.full(4, 3 * k + axis))
             cols_out.append(3 * node + axis)
-            vals_out.append(bary[0])
+            vals_out.append(att.barycentric[0])
     full = sp.coo_matrix(
         (np.concatenate(vals_out), (np.concatenate(rows_out), np.concatenate(cols_out))),
         shape=(3 * len(mesh.markers), 3 * n_nodes),

@@ -36,7 +36,7 @@ def check_scale(scale: float, key: str = "mesh -> scale") -> float:
     return s
 
 
-def read_tet_mesh(path: str | Path, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+def read_tet_mesh(path: str | Path, scale: float = 1.0, *, return_kept: bool = False):
     """Read the tetrahedra of a mesh file.
 
     Parameters
@@ -45,6 +45,8 @@ def read_tet_mesh(path: str | Path, scale: float = 1.0) -> tuple[np.ndarray, np.
         ``.vtk``, ``.vtu`` or ``.msh``.
     scale : float
         Factor from the file's length unit to m (1e-3 for a file in mm).
+    return_kept : bool
+        Also return the file index of each node kept.
 
     Returns
     -------
@@ -52,6 +54,9 @@ def read_tet_mesh(path: str | Path, scale: float = 1.0) -> tuple[np.ndarray, np.
         Only the nodes used by the tetrahedra, in file order.
     tets : (E, 4) int64
         As in the file (orientation not yet checked: see :func:`.quality.check_mesh`).
+    kept : (N,) int64, only with ``return_kept``
+        ``kept[i]`` is the index in the file of node ``i`` (SOFA numbers a loader's points
+        in file order, unused ones included).
 
     Raises
     ------
@@ -96,7 +101,9 @@ def read_tet_mesh(path: str | Path, scale: float = 1.0) -> tuple[np.ndarray, np.
     tets = np.concatenate(blocks).astype(np.int64)
     if tets.min() < 0 or tets.max() >= points.shape[0]:
         raise InputError(f"{path}: tetrahedra index points outside 0..{points.shape[0] - 1}")
-    nodes, tets, _ = drop_unused_nodes(points, tets)
+    nodes, tets, kept = drop_unused_nodes(points, tets)
+    if return_kept:
+        return nodes * scale, tets, kept
     return nodes * scale, tets
 
 

@@ -11,13 +11,27 @@ Points that none of them contains fall back to every element whose centroid lies
 element's reach (its largest centroid-to-vertex distance) plus the tolerance, searched per
 reach class (factors of two): that set holds every element that can contain the point, so a
 point still unresolved is outside the body.
+
+Points outside the body (:func:`attach_points`) are attached as SOFA's ``BarycentricMapping``
+attaches them (``BarycentricMapperMeshTopology::init``; the ``TetrahedronSetTopology``
+mapper applies the same rule within a hashed neighbourhood of the point): every element
+scores ``d = max_i(−β_i)``, which is ``≤ 0`` exactly for the elements containing the point,
+and an element with ``d > 0`` scores the squared distance from the point to its centroid
+instead; the lowest score wins, the first element on a tie. So a point inside keeps its
+containing element, and a point outside goes to the element whose centroid is nearest, with
+its barycentric coordinates in that element extrapolated (not clipped: some are negative,
+``Σ β_i = 1`` still holds and ``Σ β_i x_i`` is the point itself). Its distance to the body is
+reported, and a point farther than the attachment tolerance is refused.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..errors import InputError
+from .quality import boundary_faces
 
 # Tolerances ------------------------------------------------------------------------------
 #: Default inside tolerance relative to the mesh's bounding-box diagonal: points on a face,
@@ -31,6 +45,18 @@ DEGENERATE_REL_VOLUME: float = 1e-12
 _K_NEAREST: int = 16
 #: Point-element pairs evaluated per vectorised batch (bounds the temporary memory, ~100 MB).
 _PAIR_CHUNK: int = 400_000
+#: Default attachment tolerance of a point outside the body, as a multiple of the longest
+#: edge of the element it attaches to. Within one element size the extrapolated coordinates
+#: stay O(1) (|β| ≲ 2) and the point moves with the body's local deformation, as a cable
+#: channel beside the mesh does in SOFA; farther out the point's motion is dominated by
+#: extrapolation, which is a modelling error rather than an attachment.
+ATTACH_EDGE_FACTOR: float = 1.0
+#: Nearest centroids examined per outside point for SOFA's nearest-centroid rule (the
+#: nearest is among them; the others settle exact ties by the lowest element index).
+_K_CENTROID: int = 8
+#: Nearest boundary-face centroids tried first for the distance to the body (the exact
+#: minimum then comes from a ball search bounded by the best distance found).
+_K_FACES: int = 8
 
 
 def _as_mesh_arrays(nodes: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -170,6 +196,13 @@ class MeshLocator:
         self.tree = cKDTree(self.centroids)
         self.default_tol = _default_tol(self.nodes)
         self._reach_levels: list | None = None  # (members, tree, reach) per reach class
+        self._surface: _BodySurface | None = None
+
+    def surface(self) -> "_BodySurface":
+        """The body's boundary triangles, prepared once, for distances to the body."""
+        if self._surface is None:
+            self._surface = _BodySurface(self.nodes, self.tets)
+        return self._surface
 
     def _levels(self) -> list:
         from scipy.spatial import cKDTree
@@ -317,3 +350,249 @@ def points_inside(
     inside : (k,) bool
     """
     return locate_points_masked(nodes, tets, points, tol)[2]
+
+
+# --------------------------------------------------------------------------------------
+# attachment of points inside or outside the body (SOFA's BarycentricMapping rule)
+# --------------------------------------------------------------------------------------
+
+
+def point_triangle_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Euclidean distance from points to triangles, pair by pair.
+
+    The closest point of triangle ``abc`` to ``p`` lies in one of seven Voronoi regions
+    (three vertices, three edges, the interior); the region follows from the signs of the
+    projections of ``p − a``, ``p − b``, ``p − c`` on the edges ``ab``, ``ac`` (Ericson,
+    *Real-Time Collision Detection*, §5.1.5).
+
+    Parameters
+    ----------
+    points, a, b, c : (k, 3) float, m
+
+    Returns
+    -------
+    (k,) float, m
+    """
+    p = np.asarray(points, dtype=float)
+    ab, ac = b - a, c - a
+    ap, bp, cp = p - a, p - b, p - c
+
+    def dot(u, v):
+        return np.einsum("ij,ij->i", u, v)
+
+    d1, d2 = dot(ab, ap), dot(ac, ap)
+    d3, d4 = dot(ab, bp), dot(ac, bp)
+    d5, d6 = dot(ab, cp), dot(ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t_ab = d1 / (d1 - d3)
+        t_ac = d2 / (d2 - d6)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        denom = va + vb + vc
+        v_in, w_in = vb / denom, vc / denom
+    # Regions in the order of the classification; the first that applies wins.
+    regions = [
+        (d1 <= 0) & (d2 <= 0),  # vertex a
+        (d3 >= 0) & (d4 <= d3),  # vertex b
+        (vc <= 0) & (d1 >= 0) & (d3 <= 0),  # edge ab
+        (d6 >= 0) & (d5 <= d6),  # vertex c
+        (vb <= 0) & (d2 >= 0) & (d6 <= 0),  # edge ac
+        (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0),  # edge bc
+    ]
+    closest = [
+        a,
+        b,
+        a + t_ab[:, None] * ab,
+        c,
+        a + t_ac[:, None] * ac,
+        b + t_bc[:, None] * (c - b),
+    ]
+    q = a + v_in[:, None] * ab + w_in[:, None] * ac  # interior
+    taken = np.zeros(p.shape[0], dtype=bool)
+    for mask, point in zip(regions, closest):
+        use = mask & ~taken
+        q[use] = point[use]
+        taken |= use
+    return np.linalg.norm(p - q, axis=1)
+
+
+class AttachmentError(InputError):
+    """A point lies farther outside the body than the attachment tolerance.
+
+    Attributes
+    ----------
+    index : int
+        Position of the first such point in the list given (plus the caller's offset).
+    point : (3,) float, m
+    distance : float, m
+        Its distance to the body.
+    tolerance : float, m
+        The tolerance it exceeds.
+    """
+
+    def __init__(self, message: str, index: int, point: np.ndarray, distance: float, tolerance: float):
+        super().__init__(message)
+        self.index = index
+        self.point = point
+        self.distance = distance
+        self.tolerance = tolerance
+
+
+@dataclass(frozen=True)
+class Attachment:
+    """Points attached to a tetrahedral body (SOFA's ``BarycentricMapping`` rule).
+
+    Attributes
+    ----------
+    tet_index : (k,) int64
+        Element of each point: the one containing it, else the one whose centroid is
+        nearest.
+    barycentric : (k, 4) float
+        ``points = Σ_i β_i nodes[tets[tet_index, i]]``, ``Σ_i β_i = 1``; extrapolated
+        (some ``β_i < 0``) for points outside.
+    distance : (k,) float, m
+        Distance from each point to the body (0 for points inside, within the locate
+        tolerance).
+    inside : (k,) bool
+    """
+
+    tet_index: np.ndarray
+    barycentric: np.ndarray
+    distance: np.ndarray
+    inside: np.ndarray
+
+    @property
+    def n_outside(self) -> int:
+        """How many points lie outside the body."""
+        return int((~self.inside).sum())
+
+
+def _longest_edges(nodes: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    x = nodes[tets]
+    edges = x[:, [1, 2, 3, 2, 3, 3]] - x[:, [0, 0, 0, 1, 1, 2]]
+    return np.linalg.norm(edges, axis=2).max(axis=1)
+
+
+def _format_length(value: float) -> str:
+    return f"{value * 1e3:.3g} mm" if abs(value) < 0.1 else f"{value:.4g} m"
+
+
+class _BodySurface:
+    """The boundary triangles of a body, prepared for exact point-to-body distances."""
+
+    def __init__(self, nodes: np.ndarray, tets: np.ndarray) -> None:
+        from scipy.spatial import cKDTree
+
+        self.faces = boundary_faces(tets, nodes.shape[0])
+        self.nodes = nodes
+        tri = nodes[self.faces]  # (F, 3, 3)
+        self.centroids = tri.mean(axis=1)
+        self.reach = float(np.linalg.norm(tri - self.centroids[:, None, :], axis=2).max())
+        self.tree = cKDTree(self.centroids)
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Distance of each point to the nearest boundary triangle, m (exact)."""
+        k = min(_K_FACES, self.faces.shape[0])
+        _, cand = self.tree.query(points, k=k)
+        cand = np.asarray(cand).reshape(points.shape[0], k)
+        best = self._pairs(points, np.repeat(np.arange(points.shape[0]), k), cand.ravel(), points.shape[0])
+        # Any face closer than ``best`` has its centroid within best + reach of the point.
+        lists = self.tree.query_ball_point(points, r=best + self.reach)
+        counts = np.fromiter((len(c) for c in lists), dtype=np.int64, count=points.shape[0])
+        idx = np.repeat(np.arange(points.shape[0]), counts)
+        faces = np.concatenate([np.asarray(c, dtype=np.int64) for c in lists]) if counts.sum() else np.zeros(0, np.int64)
+        return np.minimum(best, self._pairs(points, idx, faces, points.shape[0]))
+
+    def _pairs(self, points, pt_idx, face_idx, k) -> np.ndarray:
+        out = np.full(k, np.inf)
+        if pt_idx.size == 0:
+            return out
+        f = self.faces[face_idx]
+        d = point_triangle_distance(points[pt_idx], self.nodes[f[:, 0]], self.nodes[f[:, 1]], self.nodes[f[:, 2]])
+        np.minimum.at(out, pt_idx, d)
+        return out
+
+
+def _nearest_centroid(locator: "MeshLocator", points: np.ndarray) -> np.ndarray:
+    """SOFA's choice for points outside every element: the nearest centroid (squared
+    distance), the lowest element index on an exact tie."""
+    k = min(_K_CENTROID, locator.tets.shape[0])
+    _, cand = locator.tree.query(points, k=k)
+    cand = np.asarray(cand).reshape(points.shape[0], k)
+    d2 = ((locator.centroids[cand] - points[:, None, :]) ** 2).sum(axis=2)
+    best = d2.min(axis=1, keepdims=True)
+    tied = np.where(d2 == best, cand, np.iinfo(np.int64).max)
+    return tied.min(axis=1)
+
+
+def attach_points(
+    nodes: np.ndarray,
+    tets: np.ndarray,
+    points: np.ndarray,
+    *,
+    tolerance: float | None = None,
+    label: str = "point",
+    locator: "MeshLocator | None" = None,
+    index_offset: int = 0,
+) -> Attachment:
+    """Attach points to a body as SOFA's ``BarycentricMapping`` does (module docstring).
+
+    Parameters
+    ----------
+    nodes : (N, 3) float, m
+    tets : (E, 4) int
+    points : (k, 3) float, m
+    tolerance : float, optional, m
+        Largest distance to the body of an attached point. Default: ``ATTACH_EDGE_FACTOR``
+        times the longest edge of the element the point attaches to.
+    label : str
+        How the points are named in the error message (``"cable 'cable1' point"``).
+    locator : MeshLocator, optional
+        A prepared locator of the same mesh.
+    index_offset : int
+        Added to a point's position in ``points`` where the error names it (a cable's
+        attached points start at 1 when its pulling point is fixed).
+
+    Returns
+    -------
+    Attachment
+
+    Raises
+    ------
+    AttachmentError
+        A point farther from the body than the tolerance; the message names the point's
+        index, coordinates, distance and the tolerance.
+    """
+    loc = locator if locator is not None else MeshLocator(nodes, tets)
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim == 1 and pts.size == 3:
+        pts = pts[None, :]
+    tet_index, bary, inside = loc.locate_masked(pts)
+    distance = np.zeros(pts.shape[0])
+    out = np.flatnonzero(~inside)
+    if out.size:
+        chosen = _nearest_centroid(loc, pts[out])
+        _, b_out, _ = _test_pairs(loc.nodes, loc.tets, pts, out, chosen, np.inf)
+        tet_index[out] = chosen
+        bary[out] = b_out
+        distance[out] = loc.surface().distance(pts[out])
+        if tolerance is None:
+            limit = ATTACH_EDGE_FACTOR * _longest_edges(loc.nodes, loc.tets[chosen])
+            how = f"{ATTACH_EDGE_FACTOR:g} × the longest edge of its nearest element; set mesh.attach_tolerance to change it"
+        else:
+            limit = np.full(out.size, float(tolerance))
+            how = "mesh.attach_tolerance"
+        far = np.flatnonzero(distance[out] > limit)
+        if far.size:
+            j = int(far[0])
+            i = int(out[j])
+            p = pts[i]
+            raise AttachmentError(
+                f"{label} {i + index_offset} at ({p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}) m is "
+                f"{_format_length(distance[i])} outside the body, beyond the attachment tolerance "
+                f"{_format_length(limit[j])} ({how}); {far.size} of {pts.shape[0]} points are that far out",
+                i + index_offset, p.copy(), float(distance[i]), float(limit[j]),
+            )
+    return Attachment(tet_index, bary, distance, inside)

@@ -15,12 +15,17 @@ class Cable:
     ----------
     name : str
     points : (k+1, 3) float, m
-        ``points[0]`` is the pulling point (fixed, where the motor is); ``points[1:]`` are
-        attached to the body by barycentric coordinates in the tetrahedron containing them.
+        ``points[0]`` is the pulling point; ``points[1:]`` are attached to the body by
+        barycentric coordinates in their tetrahedron (the one containing them, or for a
+        point outside the nearest one, as SOFA's ``BarycentricMapping`` does).
+    has_pull_point : bool
+        SoftRobots' ``hasPullPoint``: ``points[0]`` is fixed in space, where the motor is
+        (True, the default), or is itself attached to the body (False).
     """
 
     name: str
     points: np.ndarray
+    has_pull_point: bool = True
 
 
 @dataclass(frozen=True)
@@ -55,6 +60,9 @@ class BodyMesh:
         ``mean_radius_ratio``, ``volume_m3``, ...).
     source : str
         ``"trunk"``, ``"import"`` or ``"surface"``.
+    attach_tolerance : float or None, m
+        Largest distance outside the body of an attached cable point or marker; None for
+        the default of :func:`.locate.attach_points` (one element edge).
     """
 
     nodes: np.ndarray
@@ -64,3 +72,4 @@ class BodyMesh:
     markers: tuple[Marker, ...]
     quality: dict[str, float] = field(default_factory=dict)
     source: str = "trunk"
+    attach_tolerance: float | None = None

@@ -26,8 +26,12 @@ def _resolve(base_dir: Path, path: Path) -> Path:
     return path if path.is_absolute() else base_dir / path
 
 
-def generate_body(section: MeshSection, base_dir: Path, progress=None) -> BodyMesh:
-    """Build the body described by the ``mesh`` section (before overrides and checks)."""
+def generate_body(section: MeshSection, base_dir: Path, progress=None) -> tuple[BodyMesh, np.ndarray | None]:
+    """Build the body described by the ``mesh`` section (before overrides and checks).
+
+    Returns the body and, for an imported file, the file index of each node (``None`` for
+    a generated body): SOFA's indices (``FixedConstraint``) count the file's points.
+    """
     if section.source == "trunk":
         from ..mesh.trunk import TrunkParams, trunk_mesh
 
@@ -46,25 +50,53 @@ def generate_body(section: MeshSection, base_dir: Path, progress=None) -> BodyMe
         )
         if t.refinement != 1.0:
             params = params.refined(t.refinement)
-        return trunk_mesh(params, progress=progress)
+        return trunk_mesh(params, progress=progress), None
     if section.source == "box":
         from ..mesh.box import beam_body
 
         b = section.box
-        return beam_body(b.length, b.width, b.height, tuple(b.divisions), n_cables=b.n_cables)
+        return beam_body(b.length, b.width, b.height, tuple(b.divisions), n_cables=b.n_cables), None
     if section.source == "import":
         from ..mesh.importers import read_tet_mesh
 
-        nodes, tets = read_tet_mesh(_resolve(base_dir, section.import_.path), scale=section.import_.scale)
-        return BodyMesh(nodes=nodes, tets=tets, fixed_nodes=np.zeros(0, np.int64), cables=(), markers=(), source=f"import {section.import_.path}")
+        nodes, tets, kept = read_tet_mesh(
+            _resolve(base_dir, section.import_.path), scale=section.import_.scale, return_kept=True
+        )
+        body = BodyMesh(nodes=nodes, tets=tets, fixed_nodes=np.zeros(0, np.int64), cables=(), markers=(), source=f"import {section.import_.path}")
+        return body, kept
     from ..mesh.surface import mesh_surface_file
 
     s = section.surface
     nodes, tets = mesh_surface_file(_resolve(base_dir, s.path), s.element_size, scale=s.scale, progress=progress)
-    return BodyMesh(nodes=nodes, tets=tets, fixed_nodes=np.zeros(0, np.int64), cables=(), markers=(), source=f"surface {s.path}")
+    return BodyMesh(nodes=nodes, tets=tets, fixed_nodes=np.zeros(0, np.int64), cables=(), markers=(), source=f"surface {s.path}"), None
 
 
-def _select_fixed(section: MeshSection, nodes: np.ndarray) -> np.ndarray:
+def _file_indices(indices: list[int], file_index: np.ndarray | None, n_nodes: int) -> np.ndarray:
+    """Node indices given in the mesh file's numbering, as mesh node indices.
+
+    Raises
+    ------
+    InputError
+        An index beyond the file's points, or of a point that no tetrahedron uses (dropped
+        on import).
+    """
+    idx = np.asarray(indices, dtype=np.int64)
+    if file_index is None:
+        return idx
+    n_file = int(file_index.max()) + 1 if file_index.size else 0
+    to_mesh = np.full(max(n_file, int(idx.max(initial=-1)) + 1), -1, dtype=np.int64)
+    to_mesh[file_index] = np.arange(file_index.size)
+    mapped = to_mesh[idx]
+    bad = np.flatnonzero(mapped < 0)
+    if bad.size:
+        raise InputError(
+            f"node {int(idx[bad[0]])} of the mesh file belongs to no tetrahedron (or is beyond its "
+            f"{n_file} points), so it is not part of the body; {bad.size} of {idx.size} indices are such"
+        )
+    return mapped
+
+
+def _select_fixed(section: MeshSection, nodes: np.ndarray, file_index: np.ndarray | None = None) -> np.ndarray:
     from ..mesh import select
 
     chosen = []
@@ -79,7 +111,8 @@ def _select_fixed(section: MeshSection, nodes: np.ndarray) -> np.ndarray:
             elif sel.points is not None:
                 selector = select.PointsSelector(points=np.asarray(sel.points, dtype=float), tol=sel.tolerance, name=name)
             else:
-                selector = select.IndexSelector(indices=np.asarray(sel.nodes, dtype=np.int64), name=name)
+                indices = _file_indices(sel.nodes, file_index, len(nodes))
+                selector = select.IndexSelector(indices=indices, name=name)
             idx = selector.select(nodes)
         except InputError as exc:
             raise config_error(where, str(exc)) from None
@@ -87,26 +120,30 @@ def _select_fixed(section: MeshSection, nodes: np.ndarray) -> np.ndarray:
     return np.unique(np.concatenate(chosen))
 
 
-def apply_overrides_and_check(body: BodyMesh, section: MeshSection) -> BodyMesh:
-    """Apply the config's fixed/cables/markers, check the mesh, and locate every point.
+def apply_overrides_and_check(body: BodyMesh, section: MeshSection, file_index: np.ndarray | None = None) -> BodyMesh:
+    """Apply the config's fixed/cables/markers, check the mesh, and attach every point.
+
+    Cable points and markers are attached as SOFA's ``BarycentricMapping`` attaches them
+    (:func:`..mesh.locate.attach_points`): a point outside the body goes to its nearest
+    element, up to ``mesh.attach_tolerance``.
 
     Raises
     ------
     InputError
         A bad mesh (degenerate, disconnected, inverted when re-orientation is off).
     ConfigError
-        A cable or marker point outside the body, or a fixed selector that matches nothing,
-        located by its key path.
+        A cable or marker point farther outside the body than the tolerance (with its
+        distance), or a fixed selector that matches nothing, located by its key path.
     """
-    from ..mesh.locate import points_inside
+    from ..mesh.locate import AttachmentError, MeshLocator, attach_points
     from ..mesh.quality import check_mesh
 
     tets, quality = check_mesh(body.nodes, body.tets, reorient=section.reorient, where=f"mesh ({body.source})")
     source = body.source.split()[0]
     nodes = body.nodes
-    fixed = _select_fixed(section, nodes) if section.fixed is not None else body.fixed_nodes
+    fixed = _select_fixed(section, nodes, file_index) if section.fixed is not None else body.fixed_nodes
     cables = (
-        tuple(Cable(c.name, np.asarray(c.points, dtype=float)) for c in section.cables)
+        tuple(Cable(c.name, np.asarray(c.points, dtype=float), c.has_pull_point) for c in section.cables)
         if section.cables is not None
         else body.cables
     )
@@ -120,27 +157,52 @@ def apply_overrides_and_check(body: BodyMesh, section: MeshSection) -> BodyMesh:
     names = [c.name for c in cables]
     if len(set(names)) != len(names):
         raise config_error("mesh -> cables", f"cable names must be unique, got {names}")
+    locator = MeshLocator(nodes, tets)
+    tol = section.attach_tolerance
     for i, cable in enumerate(cables):
-        inside = points_inside(nodes, tets, cable.points[1:])
-        if not np.all(inside):
-            j = int(np.flatnonzero(~inside)[0]) + 1
-            raise config_error(
-                f"mesh -> cables[{i}] -> points[{j}]",
-                f"cable '{cable.name}' point {cable.points[j].tolist()} m is outside the body "
-                "(only the pulling point, points[0], may lie outside)",
+        first = 1 if cable.has_pull_point else 0
+        try:
+            attach_points(
+                nodes, tets, cable.points[first:], tolerance=tol, label=f"cable '{cable.name}' point",
+                locator=locator, index_offset=first,
             )
+        except AttachmentError as exc:
+            raise config_error(f"mesh -> cables[{i}] -> points[{exc.index}]", str(exc)) from None
     for i, marker in enumerate(markers):
-        if not points_inside(nodes, tets, marker.point[None, :])[0]:
-            raise config_error(
-                f"mesh -> markers[{i}] -> point",
-                f"marker '{marker.name}' at {marker.point.tolist()} m is outside the body",
-            )
-    return BodyMesh(nodes=nodes, tets=tets, fixed_nodes=fixed, cables=cables, markers=markers, quality=quality, source=source)
+        try:
+            attach_points(nodes, tets, marker.point[None, :], tolerance=tol, label=f"marker '{marker.name}'", locator=locator)
+        except AttachmentError as exc:
+            raise config_error(f"mesh -> markers[{i}] -> point", str(exc)) from None
+    return BodyMesh(
+        nodes=nodes, tets=tets, fixed_nodes=fixed, cables=cables, markers=markers, quality=quality, source=source,
+        attach_tolerance=tol,
+    )
 
 
-def body_to_payload(body: BodyMesh) -> dict[str, Any]:
+def attachment_report(body: BodyMesh) -> dict[str, Any]:
+    """Where each cable point and marker is attached (element, barycentric coordinates,
+    distance to the body), for the artifact and the summary."""
+    from ..mesh.locate import MeshLocator, attach_points
+
+    locator = MeshLocator(body.nodes, body.tets)
+    report: dict[str, Any] = {"cables": {}, "markers": {}}
+    for cable in body.cables:
+        first = 1 if cable.has_pull_point else 0
+        att = attach_points(body.nodes, body.tets, cable.points[first:], tolerance=body.attach_tolerance, locator=locator)
+        report["cables"][cable.name] = {"tet_index": att.tet_index, "barycentric": att.barycentric, "distance": att.distance}
+    for marker in body.markers:
+        att = attach_points(body.nodes, body.tets, marker.point[None, :], tolerance=body.attach_tolerance, locator=locator)
+        report["markers"][marker.name] = {"tet_index": att.tet_index, "barycentric": att.barycentric, "distance": att.distance}
+    return report
+
+
+def body_to_payload(body: BodyMesh, attachment: dict[str, Any] | None = None) -> dict[str, Any]:
     """The ``mesh`` artifact payload (layout in docs/artifacts.md)."""
+    attachment = attachment_report(body) if attachment is None else attachment
     return {
+        "cable_has_pull_point": np.array([c.has_pull_point for c in body.cables], dtype=bool),
+        "attach_tolerance": body.attach_tolerance,
+        "attachment": attachment,
         "nodes": np.asarray(body.nodes, dtype=np.float64),
         "tets": np.asarray(body.tets, dtype=np.int64),
         "fixed_nodes": np.asarray(body.fixed_nodes, dtype=np.int64),
@@ -158,14 +220,17 @@ def body_from_artifact(artifact) -> BodyMesh:
     data = artifact.read_all()
     cable_names = [n for n in data["cable_names"] if n != "__none__"]
     marker_names = [n for n in data["marker_names"] if n != "__none__"]
+    pull = np.asarray(data["cable_has_pull_point"], dtype=bool).reshape(-1)
+    tol = data.get("attach_tolerance")
     return BodyMesh(
         nodes=data["nodes"],
         tets=data["tets"],
         fixed_nodes=data["fixed_nodes"],
-        cables=tuple(Cable(n, data["cables"][n]) for n in cable_names),
+        cables=tuple(Cable(n, data["cables"][n], bool(pull[i])) for i, n in enumerate(cable_names)),
         markers=tuple(Marker(n, data["markers"][n]) for n in marker_names),
         quality=dict(data.get("quality", {})),
         source=str(data["source"]),
+        attach_tolerance=None if tol is None else float(tol),
     )
 
 
@@ -173,9 +238,10 @@ def compute(ctx: StageContext) -> StageOutput:
     section = ctx.config.mesh
     with ctx.reporter.progress("mesh") as progress:
         progress("generating", 0.1)
-        body = generate_body(section, ctx.base_dir, progress)
+        body, file_index = generate_body(section, ctx.base_dir, progress)
         progress("checking", 0.6)
-        body = apply_overrides_and_check(body, section)
+        body = apply_overrides_and_check(body, section, file_index)
+        attachment = attachment_report(body)
 
     def export_vtu() -> Path:
         from ..mesh.export import export_body
@@ -190,6 +256,7 @@ def compute(ctx: StageContext) -> StageOutput:
             f"{len(body.fixed_nodes)} fixed nodes, {len(body.cables)} cables, "
             f"{len(body.markers)} markers ({body.source})"
         )
+        _report_attachment(reporter, attachment)
         reporter.table(
             "mesh quality",
             ["volume (cm³)", "min dihedral (°)", "max dihedral (°)", "min radius ratio", "mean radius ratio"],
@@ -202,7 +269,21 @@ def compute(ctx: StageContext) -> StageOutput:
             ]],
         )
 
-    return StageOutput(payload=body_to_payload(body), summary=summary, side_files=[export_vtu])
+    return StageOutput(payload=body_to_payload(body, attachment), summary=summary, side_files=[export_vtu])
+
+
+def _report_attachment(reporter, attachment: dict[str, Any]) -> None:
+    """One line per cable or marker with points outside the body: how many, how far."""
+    for kind, what in (("cables", "cable"), ("markers", "marker")):
+        for name, att in attachment[kind].items():
+            d = np.asarray(att["distance"])
+            out = d > 0
+            if out.any():
+                reporter.info(
+                    f"mesh: {what} '{name}': {int(out.sum())} of {d.size} points outside the body, "
+                    f"{1e3 * d[out].min():.3g} to {1e3 * d[out].max():.3g} mm, attached to their nearest element "
+                    "(SOFA BarycentricMapping, extrapolated)"
+                )
 
 
 register(
