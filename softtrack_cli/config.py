@@ -1,7 +1,10 @@
 """The pipeline config: one YAML file, one section per stage, validated on load.
 
-Every key is SI (m, s, N, kg, Pa, Hz where said). Unknown keys, wrong types and
-out-of-range values are refused with the key path, e.g.
+Every key is SI (m, s, N, kg, Pa, Hz where said), unless the config states its units
+(``units: {length: mm}``, as SoftRobots scenes use): the keys with a dimension, declared
+beside each field (``json_schema_extra={"unit": ...}``), are then converted to SI once,
+before validation (:mod:`.units`). Unknown keys, wrong types and out-of-range values are
+refused with the key path, e.g.
 ``[material -> poisson_ratio] must be > -1 and < 0.5 (got 0.6)``.
 
 The schema is written with pydantic models (``extra="forbid"``); `docs/config.md` is the
@@ -24,9 +27,18 @@ from pydantic import (
 )
 
 from .errors import ConfigError
+from .units import LENGTH_UNITS, MASS_UNITS, POINT_AND_DIRECTION, TIME_UNITS, convert_to_si, is_si
 
 Vec3 = tuple[float, float, float]
 PositiveFloat = Annotated[float, Field(gt=0)]
+
+
+def _unit(dimension: str) -> dict[str, str]:
+    """Field metadata: the key's dimension, converted from the config's ``units``."""
+    return {"unit": dimension}
+
+
+LENGTH = _unit("length")
 
 
 class _Section(BaseModel):
@@ -41,9 +53,9 @@ class _Section(BaseModel):
 class TrunkGeometry(_Section):
     """The paper's trunk (method.md §1): a tapered cylinder along +z, base fixed at z = 0."""
 
-    length: PositiveFloat = Field(0.18, description="body length along z, m")
-    base_diameter: PositiveFloat = Field(0.025, description="diameter at the fixed base, m")
-    tip_diameter: PositiveFloat = Field(0.010, description="diameter at the free tip, m")
+    length: PositiveFloat = Field(0.18, description="body length along z, m", json_schema_extra=LENGTH)
+    base_diameter: PositiveFloat = Field(0.025, description="diameter at the fixed base, m", json_schema_extra=LENGTH)
+    tip_diameter: PositiveFloat = Field(0.010, description="diameter at the free tip, m", json_schema_extra=LENGTH)
     n_cables: int = Field(4, ge=1, le=16, description="cables, evenly spaced in angle")
     cable_radius_fraction: float = Field(
         0.75, gt=0, lt=1, description="cable line radius as a fraction of the local radius"
@@ -69,9 +81,9 @@ class TrunkGeometry(_Section):
 class BoxGeometry(_Section):
     """A clamped prismatic beam along +x, clamped at x = 0 (fast test body)."""
 
-    length: PositiveFloat = Field(0.10, description="m, along x")
-    width: PositiveFloat = Field(0.01, description="m, along y")
-    height: PositiveFloat = Field(0.01, description="m, along z")
+    length: PositiveFloat = Field(0.10, description="m, along x", json_schema_extra=LENGTH)
+    width: PositiveFloat = Field(0.01, description="m, along y", json_schema_extra=LENGTH)
+    height: PositiveFloat = Field(0.01, description="m, along z", json_schema_extra=LENGTH)
     divisions: tuple[int, int, int] = Field((20, 2, 2), description="hexahedra along x, y, z")
     n_cables: Literal[2, 4] = Field(4, description="cables along the beam")
 
@@ -87,25 +99,43 @@ class ImportSource(_Section):
     """An existing tetrahedral mesh (.vtk legacy, .vtu, Gmsh .msh), read with meshio."""
 
     path: Path = Field(description="mesh file; relative paths are relative to the config file")
-    scale: PositiveFloat = Field(1.0, description="factor to metres (0.001 for a mesh in mm)")
+    scale: PositiveFloat = Field(
+        1.0,
+        description="factor from the file's length unit to the config's (0.001 for a mesh in mm in an SI config; 1 when the file is in the config's units)",
+        json_schema_extra={**LENGTH, "default_in_config_units": True},
+    )
 
 
 class SurfaceSource(_Section):
     """A closed surface (.stl/.obj) tetrahedralised by the mesher."""
 
     path: Path = Field(description="surface file; relative to the config file")
-    scale: PositiveFloat = Field(1.0, description="factor to metres")
-    element_size: PositiveFloat = Field(description="target tetrahedron edge length, m")
+    scale: PositiveFloat = Field(
+        1.0, description="factor from the file's length unit to the config's",
+        json_schema_extra={**LENGTH, "default_in_config_units": True},
+    )
+    element_size: PositiveFloat = Field(description="target tetrahedron edge length, m", json_schema_extra=LENGTH)
 
 
 class FixedSelector(_Section):
-    """One selector of fixed (Dirichlet) nodes; give exactly one of its fields."""
+    """One selector of fixed (Dirichlet) nodes; give exactly one of its fields.
 
-    box: tuple[Vec3, Vec3] | None = Field(None, description="[[xmin,ymin,zmin],[xmax,ymax,zmax]], m")
-    plane: tuple[Vec3, Vec3] | None = Field(None, description="[point, normal]: nodes on the plane")
-    points: list[Vec3] | None = Field(None, description="nodes nearest to these points, m")
-    nodes: list[Annotated[int, Field(ge=0)]] | None = Field(None, description="node indices")
-    tolerance: PositiveFloat = Field(1e-6, description="distance tolerance for plane/points, m")
+    ``box`` is SOFA's ``BoxROI`` (an axis-aligned box, nodes inside or on it, plus
+    ``tolerance`` of slack on every face); ``nodes`` SOFA's ``FixedConstraint`` indices
+    (0-based, in the mesh file's own node numbering, as SOFA numbers the loader's points).
+    """
+
+    box: tuple[Vec3, Vec3] | None = Field(
+        None, description="[[xmin,ymin,zmin],[xmax,ymax,zmax]], m: nodes inside or on the box (SOFA BoxROI)", json_schema_extra=LENGTH
+    )
+    plane: tuple[Vec3, Vec3] | None = Field(
+        None, description="[point, normal]: nodes on the plane (point in m)", json_schema_extra=_unit(POINT_AND_DIRECTION)
+    )
+    points: list[Vec3] | None = Field(None, description="nodes nearest to these points, m", json_schema_extra=LENGTH)
+    nodes: list[Annotated[int, Field(ge=0)]] | None = Field(
+        None, description="node indices, 0-based, in the mesh file's numbering (SOFA FixedConstraint indices)"
+    )
+    tolerance: PositiveFloat = Field(1e-6, description="distance tolerance for box/plane/points, m", json_schema_extra=LENGTH)
 
     @model_validator(mode="after")
     def _exactly_one(self) -> "FixedSelector":
@@ -119,17 +149,27 @@ class FixedSelector(_Section):
 
 
 class CableSpec(_Section):
-    """A cable: the pulling point first, then the points attached to the body, m."""
+    """A cable (SoftRobots ``CableConstraint``): the pulling point first, then the points
+    attached to the body, m."""
 
-    name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$")
-    points: list[Vec3] = Field(min_length=2)
+    name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", description="the cable's output row name")
+    points: list[Vec3] = Field(
+        min_length=2, description="m: the pulling point, then the cable's points along the body (SoftRobots: pullPoint, "
+        "then the cable's positions at indices); points outside the body attach to their nearest element",
+        json_schema_extra=LENGTH,
+    )
+    has_pull_point: bool = Field(
+        True,
+        description="SoftRobots hasPullPoint: points[0] is fixed in space, the motor (true); or it is the cable's "
+        "first point and attached to the body like the others (false)",
+    )
 
 
 class MarkerSpec(_Section):
     """An output marker attached to the body, m."""
 
-    name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$")
-    point: Vec3
+    name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", description="rows <name>.x, <name>.y, <name>.z")
+    point: Vec3 = Field(description="m (a SoftRobots effector position)", json_schema_extra=LENGTH)
 
 
 class MeshSection(_Section):
@@ -155,6 +195,13 @@ class MeshSection(_Section):
         None, description="markers (replace a generator's own)"
     )
     reorient: bool = Field(True, description="re-orient inverted tetrahedra instead of refusing")
+    attach_tolerance: float | None = Field(
+        None,
+        gt=0,
+        description="m: largest distance outside the body of a cable point or marker, attached to its nearest element "
+        "as SOFA's BarycentricMapping does; default one edge of that element (mesh/locate.py)",
+        json_schema_extra=LENGTH,
+    )
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
@@ -183,15 +230,26 @@ class MeshSection(_Section):
 class MaterialSection(_Section):
     """Linear elastic material with Rayleigh damping ``D = a_M M + a_K K``.
 
-    Damping is given either by the coefficients, or by a damping ratio reached exactly at two
-    frequencies (``damping_ratio`` with ``damping_frequencies``).
+    Damping is given either by the coefficients (SOFA's ``EulerImplicitSolver``
+    ``rayleighMass`` and ``rayleighStiffness`` are exactly ``a_M`` and ``a_K``), or by a
+    damping ratio reached exactly at two frequencies or modes. The mass is a density or a
+    total (SOFA's ``UniformMass totalMass``: the density becomes ``total_mass / volume``).
+    A key set to null is a key not given.
     """
 
-    young_modulus: PositiveFloat = Field(450e3, description="E, Pa (SoftRobots trunk: 450 kPa)")
+    young_modulus: PositiveFloat = Field(
+        450e3, description="E, Pa (SoftRobots trunk: 450 kPa; youngModulus=450 in its mm-kg-s units)", json_schema_extra=_unit("pressure")
+    )
     poisson_ratio: float = Field(0.45, gt=-1.0, lt=0.5, description="ν, in (-1, 0.5)")
-    density: PositiveFloat = Field(1070.0, description="ρ, kg/m³ (silicone)")
-    rayleigh_mass: float | None = Field(None, ge=0, description="a_M, 1/s")
-    rayleigh_stiffness: float | None = Field(None, ge=0, description="a_K, s")
+    density: PositiveFloat = Field(1070.0, description="ρ, kg/m³ (silicone)", json_schema_extra=_unit("density"))
+    total_mass: float | None = Field(
+        None,
+        gt=0,
+        description="kg: the body's mass instead of a density (ρ = total_mass / volume; SOFA UniformMass totalMass)",
+        json_schema_extra=_unit("mass"),
+    )
+    rayleigh_mass: float | None = Field(None, ge=0, description="a_M, 1/s (SOFA EulerImplicitSolver rayleighMass)")
+    rayleigh_stiffness: float | None = Field(None, ge=0, description="a_K, s (SOFA EulerImplicitSolver rayleighStiffness)")
     damping_ratio: float | None = Field(0.07, gt=0, lt=1, description="ζ at both frequencies")
     damping_frequencies: tuple[PositiveFloat, PositiveFloat] | None = Field(
         None, description="two frequencies, Hz, where ζ is met (instead of damping_modes)"
@@ -202,8 +260,17 @@ class MaterialSection(_Section):
         "bending mode of a body whose bending modes come in pairs (trunk, square beam)",
     )
 
+    @model_validator(mode="before")
+    @classmethod
+    def _null_is_not_given(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            return {k: v for k, v in data.items() if v is not None}
+        return data
+
     @model_validator(mode="after")
     def _one_damping_mode(self) -> "MaterialSection":
+        if self.total_mass is not None and "density" in self.model_fields_set:
+            raise ValueError("give either 'density' or 'total_mass', not both")
         coeffs = self.rayleigh_mass is not None or self.rayleigh_stiffness is not None
         if coeffs and (self.rayleigh_mass is None or self.rayleigh_stiffness is None):
             raise ValueError("give both 'rayleigh_mass' and 'rayleigh_stiffness'")
@@ -240,9 +307,11 @@ OutputRow = Union[str, CombinationSpec]
 class ActuationSpec(_Section):
     """Cable tensions λ = λ0 + u, N. A scalar applies to every cable; a list gives one per cable."""
 
-    pretension: float | list[float] = Field(0.0, description="λ0, N")
-    tension_min: float | list[float] = Field(0.0, description="λ_min ≥ 0, N (cables only pull)")
-    tension_max: float | list[float] = Field(1.0, description="λ_max, N")
+    pretension: float | list[float] = Field(0.0, description="λ0, N", json_schema_extra=_unit("force"))
+    tension_min: float | list[float] = Field(
+        0.0, description="λ_min ≥ 0, N (cables only pull)", json_schema_extra=_unit("force")
+    )
+    tension_max: float | list[float] = Field(1.0, description="λ_max, N", json_schema_extra=_unit("force"))
 
 
 class BringYourOwnSpec(_Section):
@@ -277,6 +346,11 @@ class AssembleSection(_Section):
     cable_outputs: bool = Field(True, description="add a cable-displacement row per cable")
     measured: list[OutputRow] = Field(min_length=1, description="measured output rows")
     tracked: list[OutputRow] = Field(min_length=1, description="tracked output rows")
+    complete_tracking: Literal["auto", "off"] = Field(
+        "auto",
+        description="with fewer tracked outputs than cables, add internal cable combinations tracked at 0 so the "
+        "design is square (auto; fem/completion.py, method.md §6), or leave the tracking as given (off)",
+    )
     actuation: ActuationSpec = ActuationSpec()
     n_modes: int = Field(6, ge=1, le=50, description="natural frequencies to report")
     source: Literal["mesh", "files"] = Field("mesh", description="from the mesh, or from files")
@@ -401,7 +475,9 @@ class BoundSection(_Section):
         "auto", description="direct simulation, or superposition of impulse responses from rest"
     )
     marker: str = Field("tip", description="the marker whose reachable workspace is reported")
-    body_length: PositiveFloat | None = Field(None, description="m; default: the mesh's largest extent")
+    body_length: PositiveFloat | None = Field(
+        None, description="m; default: the mesh's largest extent", json_schema_extra=LENGTH
+    )
 
     @model_validator(mode="after")
     def _some_trajectories(self) -> "BoundSection":
@@ -501,7 +577,9 @@ class CertifySection(_Section):
         "stein", description="(35) for fixed α through Stein equations (default), or an SDP solver"
     )
     margin: float = Field(1e-11, ge=0, le=1e-4, description="margin of the rigorous re-check, per row after exact scaling")
-    s_bar: float | None = Field(None, ge=0, description="largest reference ‖s*‖; default: from the simulate scenarios")
+    s_bar: float | None = Field(
+        None, ge=0, description="largest reference ‖s*‖, m; default: from the simulate scenarios", json_schema_extra=LENGTH
+    )
     with_l1: bool = Field(True, description="also report the ℓ1 impulse-response bound (a start at rest)")
     arpack_k: int = Field(6, ge=1, le=50, description="eigenvalues sought by ARPACK")
     arpack_tol: float = Field(1e-8, gt=0, lt=1e-2, description="ARPACK tolerance")
@@ -515,7 +593,9 @@ class CertifySection(_Section):
 class PointToPointSpec(_Section):
     """Point-to-point moves through tip targets (Fig. 7, 8)."""
 
-    targets: list[Vec3] = Field(min_length=1, description="tip displacements from rest, m, visited in turn")
+    targets: list[Vec3] = Field(
+        min_length=1, description="tip displacements from rest, m, visited in turn", json_schema_extra=LENGTH
+    )
     hold: PositiveFloat = Field(6.0, description="time at each target, s")
     lead: float = Field(0.2, ge=0, description="time at rest before the first move, s")
 
@@ -523,8 +603,8 @@ class PointToPointSpec(_Section):
 class PushSpec(_Section):
     """A push of the tip once on target (Fig. 7)."""
 
-    target: Vec3 = Field(description="tip displacement held during the push, m")
-    force: Vec3 = Field(description="force on the tip marker, N")
+    target: Vec3 = Field(description="tip displacement held during the push, m", json_schema_extra=LENGTH)
+    force: Vec3 = Field(description="force on the tip marker, N", json_schema_extra=_unit("force"))
     duration: PositiveFloat = Field(0.2, description="how long the force acts, s")
     settle: PositiveFloat = Field(4.0, description="time on target before the push, s")
     after: PositiveFloat = Field(4.0, description="time after the push, s")
@@ -533,7 +613,7 @@ class PushSpec(_Section):
 class SinusoidSpec(_Section):
     """Sinusoidal tracking along one axis, the others held at 0 (Fig. 9)."""
 
-    amplitude: PositiveFloat = Field(0.005, description="m")
+    amplitude: PositiveFloat = Field(0.005, description="m", json_schema_extra=LENGTH)
     frequency: PositiveFloat = Field(0.2, description="Hz, below Nyquist")
     duration: PositiveFloat = Field(10.0, description="s")
     axis: Literal["x", "y", "z"] = "x"
@@ -559,7 +639,9 @@ class SimulateSection(_Section):
     anti_windup: Literal["back-calculation", "conditional", "none"] = Field("back-calculation", description="integrator anti-windup")
     back_calculation_gain: float = Field(1.0, gt=0, lt=2, description="1 removes the saturated part in one sample")
     feedforward: bool = Field(False, description="apply u_ff = N s* (needs controller.feedforward)")
-    noise_std: float = Field(0.0, ge=0, description="measurement noise standard deviation, output units (m)")
+    noise_std: float = Field(
+        0.0, ge=0, description="measurement noise standard deviation, output units (m)", json_schema_extra=LENGTH
+    )
     seed: int = Field(0, ge=0, description="seed of the noise")
     marker: str = Field("tip", description="marker pushed and reported")
     open_loop_baseline: bool = Field(True, description="also run the open-loop static-inverse baseline (Fig. 5, 6)")
@@ -603,10 +685,20 @@ class CheckSection(_Section):
 # --------------------------------------------------------------------------------------
 
 
+class UnitsSection(_Section):
+    """The units the config is written in (a SOFA scene's). Every key with a dimension
+    (marked "converts" in this reference) is converted to SI on load; defaults are SI."""
+
+    length: Literal[tuple(LENGTH_UNITS)] = Field("m", description="length unit: m, cm or mm (SoftRobots scenes: mm)")
+    mass: Literal[tuple(MASS_UNITS)] = Field("kg", description="mass unit: kg or g (SoftRobots scenes: kg)")
+    time: Literal[tuple(TIME_UNITS)] = Field("s", description="time unit: s (SOFA's dt is in s)")
+
+
 class PipelineConfig(_Section):
     """The whole pipeline config."""
 
     name: str = Field("robot", description="a name for the robot, used in reports")
+    units: UnitsSection = UnitsSection()
     output_dir: Path | None = Field(
         None, description="artifact folder; default build/<config name>, relative to cwd"
     )
@@ -621,6 +713,20 @@ class PipelineConfig(_Section):
     certify: CertifySection = CertifySection()
     simulate: SimulateSection = SimulateSection()
     check: CheckSection = CheckSection()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _to_si(cls, data: Any) -> Any:
+        return convert_to_si(cls, data) if isinstance(data, dict) else data
+
+    @model_validator(mode="after")
+    def _files_in_kg(self) -> "PipelineConfig":
+        if self.assemble.source == "files" and self.units.mass != "kg":
+            raise ValueError(
+                "matrix files (assemble.source: files) are read in kg and N/m; a SOFA dump of a scene in "
+                "mm, kg and s already is (state the scene's mass unit as kg)"
+            )
+        return self
 
     def section(self, *names: str) -> dict[str, Any]:
         """The named sections as plain JSON-able dicts (what provenance hashes)."""
@@ -700,5 +806,8 @@ def load_config(path: Path) -> tuple[PipelineConfig, Path]:
     try:
         config = PipelineConfig.model_validate(raw)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, str(path))) from None
+        message = format_validation_error(exc, str(path))
+        if not is_si(raw):
+            message += "\n  (values are shown in SI, converted from the config's units)"
+        raise ConfigError(message) from None
     return config, path.resolve().parent

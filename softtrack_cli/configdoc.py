@@ -12,6 +12,7 @@ from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
 from .config import PipelineConfig
+from .units import POINT_AND_DIRECTION, field_dimension
 
 
 def _type_name(annotation: Any) -> str:
@@ -29,7 +30,28 @@ def _submodel(annotation: Any) -> type[BaseModel] | None:
     return None
 
 
-def _rows(model: type[BaseModel], prefix: str) -> list[tuple[str, str, str, str]]:
+def _list_item_model(annotation: Any) -> type[BaseModel] | None:
+    """The section model of a ``list[Model]`` (or ``list[Model] | None``) annotation."""
+    if typing.get_origin(annotation) is list:
+        args = typing.get_args(annotation)
+        if args and isinstance(args[0], type) and issubclass(args[0], BaseModel):
+            return args[0]
+        return None
+    for arg in typing.get_args(annotation):
+        inner = _list_item_model(arg)
+        if inner is not None:
+            return inner
+    return None
+
+
+def _converts(field: Any) -> str:
+    dim = field_dimension(field)
+    if dim is None:
+        return ""
+    return "length (the point)" if dim == POINT_AND_DIRECTION else dim
+
+
+def _rows(model: type[BaseModel], prefix: str) -> list[tuple[str, str, str, str, str]]:
     rows = []
     for name, field in model.model_fields.items():
         key = field.alias or name
@@ -43,10 +65,13 @@ def _rows(model: type[BaseModel], prefix: str) -> list[tuple[str, str, str, str]
         else:
             shown = repr(default)
         if sub is not None and not typing.get_origin(field.annotation) in (list,):
-            rows.append((path, sub.__name__, shown, (sub.__doc__ or "").strip().splitlines()[0]))
+            rows.append((path, sub.__name__, shown, "", (sub.__doc__ or "").strip().splitlines()[0]))
             rows.extend(_rows(sub, path))
         else:
-            rows.append((path, _type_name(field.annotation), shown, field.description or ""))
+            rows.append((path, _type_name(field.annotation), shown, _converts(field), field.description or ""))
+            item = _list_item_model(field.annotation)
+            if item is not None:
+                rows.extend(_rows(item, f"{path}[]"))
     return rows
 
 
@@ -56,7 +81,11 @@ def config_reference() -> str:
         "# Config reference",
         "",
         "Generated from `softtrack_cli/config.py` by `python -m softtrack_cli.configdoc`.",
-        "All values are SI (m, s, N, kg, Pa; Hz where a key says so). Unknown keys are refused.",
+        "All values are SI (m, s, N, kg, Pa; Hz where a key says so), unless the config states",
+        "its `units` (e.g. `units: {length: mm}`, as SoftRobots scenes are written): the keys with",
+        "a dimension in the \"converts\" column are then read in those units and converted to SI",
+        "on load (force = mass·length/s², pressure = force/length², density = mass/length³).",
+        "Defaults are SI values. Unknown keys are refused.",
         "",
     ]
     for name, field in PipelineConfig.model_fields.items():
@@ -65,9 +94,9 @@ def config_reference() -> str:
             lines += [f"## `{name}`", "", field.description or "", "", f"type `{_type_name(field.annotation)}`, default `{field.default!r}`", ""]
             continue
         doc = " ".join(line.strip() for line in (sub.__doc__ or "").strip().splitlines())
-        lines += [f"## `{name}`", "", doc, "", "| key | type | default | meaning |", "|---|---|---|---|"]
-        for path, typ, default, desc in _rows(sub, name):
-            lines.append(f"| `{path}` | `{typ}` | `{default}` | {desc} |")
+        lines += [f"## `{name}`", "", doc, "", "| key | type | default | converts | meaning |", "|---|---|---|---|---|"]
+        for path, typ, default, conv, desc in _rows(sub, name):
+            lines.append(f"| `{path}` | `{typ}` | `{default}` | {conv} | {desc} |")
         lines.append("")
     return "\n".join(lines)
 

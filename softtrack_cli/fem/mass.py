@@ -5,6 +5,20 @@ Consistent P1 mass of a tetrahedron of volume ``V`` and density ``ρ``:
 node and element, a diagonal matrix. Both carry the total mass ``ρ · volume`` in each
 direction: ``1ᵀ M_x 1 = ρ V`` for the x-DOFs, and likewise y, z.
 
+A total mass (SOFA's ``UniformMass totalMass``) is taken as a density,
+``ρ = totalMass / volume`` (:func:`density_for_total_mass`). ``UniformMass`` itself puts
+``totalMass / N`` on each of the ``N`` nodes, whatever their share of the volume: that is
+not a finite-element mass (a finely meshed region gets more mass than its volume holds).
+softtrack keeps its consistent (or lumped) FEM mass with that density, so the body's mass,
+hence its weight and its inertia in translation, is SOFA's; the distribution follows the
+volume, which moves the natural frequencies by a few percent against SOFA's on a graded
+mesh.
+
+SOFA's ``EulerImplicitSolver`` damps with ``rayleighMass`` and ``rayleighStiffness`` as
+``D = rayleighMass · M + rayleighStiffness · K`` (its system matrix is
+``(1 + h r_M) M + h (h + r_K) K``, i.e. ``M + h D + h² K``, with ``K`` the positive
+stiffness): they are ``a_M`` and ``a_K`` here, unchanged.
+
 The Rayleigh damping ratio of a mode of angular frequency ``ω`` is
 ``ζ(ω) = a_M / (2 ω) + a_K ω / 2``; :func:`rayleigh_coefficients` inverts it at two
 frequencies (the CLI offers "ζ = 7 % on the first bending modes" through it).
@@ -78,6 +92,27 @@ def assemble_mass(
         return m[:, :, None, None] * eye
 
     return assemble_blocks(pattern, blocks, len(tets), progress=progress, label="assembling mass")
+
+
+def density_for_total_mass(nodes: np.ndarray, tets: np.ndarray, total_mass: float) -> float:
+    """The uniform density that gives a body its total mass.
+
+    Parameters
+    ----------
+    nodes : (N, 3) float, m
+    tets : (E, 4) int
+    total_mass : float, kg
+        ``> 0`` (SOFA ``UniformMass totalMass``).
+
+    Returns
+    -------
+    float, kg/m³
+        ``total_mass / volume``; with it ``1ᵀ M_x 1 = total_mass`` for either mass matrix.
+    """
+    if not total_mass > 0:
+        raise ValueError(f"total mass must be > 0 kg, got {total_mass}")
+    volume = float(shape_gradients(nodes, tets)[1].sum())
+    return float(total_mass) / volume
 
 
 def rayleigh_damping(

@@ -61,14 +61,17 @@ def build_from_mesh(ctx: StageContext, progress) -> MechanicalModel:
     from ..fem.outputs import OutputSpecError, UnknownOutputError
     from .mesh_stage import body_from_artifact
 
+    from ..fem.mass import density_for_total_mass
+
     config = ctx.config
     body = body_from_artifact(ctx.inputs["mesh"])
     mat, asm = config.material, config.assemble
+    density = mat.density if mat.total_mass is None else density_for_total_mass(body.nodes, body.tets, mat.total_mass)
     structure = assemble_structure(
         body,
         young_modulus=mat.young_modulus,
         poisson_ratio=mat.poisson_ratio,
-        density=mat.density,
+        density=density,
         lumped_mass=asm.mass == "lumped",
         progress=lambda msg, f: progress(msg, 0.6 * f),
     )
@@ -205,16 +208,47 @@ def mechanical_from_artifact(artifact) -> tuple[MechanicalModel, float, str]:
     return mech, float(d["h"]), str(d["scheme"])
 
 
+def completion_to_payload(completion) -> dict[str, Any]:
+    """The ``completion`` group of ``model.h5`` (docs/artifacts.md)."""
+    return {
+        "names": list(completion.names),
+        "coefficients": completion.coefficients,
+        "cable_names": list(completion.cable_names),
+        "internal_patterns": completion.internal_patterns,
+        "compliance": completion.compliance,
+        "dc_scale": completion.dc_scale,
+        "tracked_singular_values": completion.tracked_singular_values,
+        "condition_tracked": completion.condition_tracked,
+        "condition_square": completion.condition_square,
+        "orthogonality": completion.orthogonality,
+        "reason": COMPLETION_REASON,
+    }
+
+
+#: Why the added rows are what they are, recorded with them (method.md §6).
+COMPLETION_REASON = (
+    "fewer tracked outputs than cables: each added row is a combination of the cable displacements whose DC gain "
+    "from the tensions is one of an orthonormal basis of the tension patterns the tracked outputs do not see "
+    "(the null space of C_t K^-1 H^T); tracked at 0, they leave the least-norm tensions that hold the tracked "
+    "outputs, and the square DC gain is as well conditioned as the tracked rows alone"
+)
+
+
 def compute(ctx: StageContext) -> StageOutput:
+    from ..fem.completion import complete_model
     from ..fem.modal import natural_frequencies
     from ..model.descriptor import DescriptorModel
 
     asm = ctx.config.assemble
+    completion = None
     with ctx.reporter.progress("assemble") as progress:
         if asm.source == "files":
             mech = build_from_files(ctx)
         else:
             mech = build_from_mesh(ctx, progress)
+        if asm.complete_tracking == "auto":
+            progress("completing the tracking", 0.72)
+            mech, completion = complete_model(mech)
         progress("descriptor model", 0.75)
         descriptor = DescriptorModel.from_mechanical(mech, asm.h, asm.scheme)
         progress("natural frequencies", 0.8)
@@ -233,6 +267,8 @@ def compute(ctx: StageContext) -> StageOutput:
         "damping_ratios": modal.damping_ratios,
         "backward_euler_damping_ratios": be_zeta,
     }
+    if completion is not None:
+        payload["completion"] = completion_to_payload(completion)
 
     def summary(reporter) -> None:
         nnz = mech.K.nnz
@@ -242,6 +278,19 @@ def compute(ctx: StageContext) -> StageOutput:
             f"nnz(S) = {descriptor.S().nnz}"
         )
         reporter.info(f"assemble: measured {', '.join(mech.measured_names)}; tracked {', '.join(mech.tracked_names)}")
+        if completion is not None:
+            k = len(completion.names)
+            reporter.info(
+                f"assemble: {mech.m} cables, {mech.C_t.shape[0] - k} tracked outputs: added {k} internal "
+                f"combination{'s' if k > 1 else ''} of the cable displacements, tracked at 0 (assemble.complete_tracking):"
+            )
+            for line, c in zip(completion.describe(), completion.compliance):
+                reporter.info(f"  {line}   (its tension pattern: {1e3 * c:.3g} mm/N of cable travel, none at the tracked outputs)")
+            reporter.info(
+                "  why: their DC gains span, orthonormally, the tension patterns the tracked outputs do not see, so at rest "
+                "the tensions are the least-norm ones that hold the tracked outputs; square DC gain condition number "
+                f"{completion.condition_square:.4g} (the tracked rows alone: {completion.condition_tracked:.4g}, the lowest possible)"
+            )
         reporter.info(
             f"assemble: Rayleigh a_M = {mech.rayleigh_mass:.4g} 1/s, a_K = {mech.rayleigh_stiffness:.4g} s; "
             f"scheme {asm.scheme}, h = {asm.h} s"
