@@ -113,7 +113,7 @@ def test_dump_from_the_command_line(sofa, tmp_path):
     assert run.returncode == 0, run.stderr
     assert "wrote robot/trunk8.yaml and robot/trunk8.vtk" in run.stdout
     text = (tmp_path / "robot" / "trunk8.yaml").read_text()
-    assert text.startswith("# trunk8: a SOFA scene's robot") and "units:\n  length: \"mm\"" in text
+    assert text.startswith("# trunk8: a SOFA scene's robot") and "units:\n  length: mm\n" in text
 
     bad = tmp_path / "nocable.py"
     bad.write_text("def createScene(root):\n    root.findData('gravity').value = [0, 0, -9810]\n")
@@ -192,5 +192,6 @@ def test_scene_errors_are_explained(sofa, tmp_path):
 
 def test_yaml_writer_round_trips_through_a_yaml_loader():
     data = {"a": 1.0e-06, "b": [1e-300, -2.5, 3], "c": {"d": [[0.1, 0.2, 0.3], [1.0, 2.0, 3.0]], "e": None},
-            "f": [{"name": "x", "points": [[1e20, 0.0, -1e-5]], "flag": False}], "g": "tip.x", "h": True}
+            "f": [{"name": "x", "points": [[1e20, 0.0, -1e-5]], "flag": False}], "g": "tip.x", "h": True,
+            "words": ["on", "no", "null", "3", "1e5", "a b", "mesh/trunk.vtk", "it's"]}
     assert yaml.safe_load("\n".join(to_yaml(data))) == data

@@ -6,7 +6,7 @@ Two files per body:
   data ``min_dihedral_deg`` and ``radius_ratio`` (see :mod:`.quality`); further point data
   (e.g. a displacement field, (N, 3) m) may be added;
 - the attachments: each cable as a polyline (``line`` cells between consecutive points,
-  cell data ``cable`` = cable index, point data ``kind`` = 0 pulling point, 1 attached
+  cell data ``cable`` = cable index, point data ``kind`` = 0 fixed pulling point, 1 attached
   point, 2 marker) and each marker as a ``vertex`` cell (``cable`` = −1).
 
 Writes are atomic: the file is written to a temporary name in the target folder, then moved
@@ -100,7 +100,7 @@ def attachments_to_meshio(body: BodyMesh):
     for i, cable in enumerate(body.cables):
         p = np.asarray(cable.points, dtype=float)
         pts.append(p)
-        kind.append(np.r_[0, np.ones(p.shape[0] - 1, dtype=np.int8)])
+        kind.append(np.r_[0 if cable.has_pull_point else 1, np.ones(p.shape[0] - 1, dtype=np.int8)])
         seg = offset + np.arange(p.shape[0] - 1)
         lines.append(np.column_stack([seg, seg + 1]))
         line_cable.append(np.full(seg.size, i, dtype=np.int32))

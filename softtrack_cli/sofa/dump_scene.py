@@ -306,6 +306,7 @@ def _cables(nodes: list[tuple[Any, list[Any]]], body_node: Any, notes: list[str]
         for n, o in found
     ]
     cables = []
+    bounds_of: dict[str, list[str]] = {}
     for (node, obj), name in zip(found, _unique(_identifier(r) for r in raw_names)):
         state = node.getMechanicalState()
         if state is None:
@@ -329,10 +330,12 @@ def _cables(nodes: list[tuple[Any, list[Any]]], body_node: Any, notes: list[str]
         cables.append({"name": name, "points": points.tolist(), "has_pull_point": has_pull_point})
         bounds = [(k, _value(obj, k)) for k in ("minForce", "maxForce") if obj.findData(k) is not None and obj.findData(k).isSet()]
         if bounds:
-            notes.append(
-                f"cable {name}: scene " + ", ".join(f"{k} = {v}" for k, v in bounds)
-                + " (SOFA constraint impulses, force × dt): set assemble.actuation's tensions yourself"
-            )
+            bounds_of.setdefault(", ".join(f"{k} = {v}" for k, v in bounds), []).append(name)
+    for text, names in bounds_of.items():
+        notes.append(
+            f"cables {', '.join(names)}: scene {text} (SOFA constraint impulses, force × dt): "
+            "set assemble.actuation's tensions yourself"
+        )
     return cables
 
 
@@ -435,7 +438,16 @@ def _scalar(value: Any) -> str:
         if exponent and "." not in mantissa:  # YAML 1.1 reads 1e-06 as a string
             text = f"{mantissa}.0e{exponent}"
         return text
-    return json.dumps(str(value))
+    text = str(value)
+    if _PLAIN.fullmatch(text) and text.lower() not in _YAML_WORDS:
+        return text
+    return json.dumps(text)
+
+
+#: Strings written without quotes (names, paths, row names); anything else is quoted.
+_PLAIN = re.compile(r"[A-Za-z_][A-Za-z0-9_.\-/]*")
+#: Words a YAML 1.1 loader reads as booleans or null.
+_YAML_WORDS = {"true", "false", "yes", "no", "on", "off", "y", "n", "null", "none"}
 
 
 def _is_scalar(value: Any) -> bool:
