@@ -687,7 +687,8 @@ class CheckSection(_Section):
 
 class UnitsSection(_Section):
     """The units the config is written in (a SOFA scene's). Every key with a dimension
-    (marked "converts" in this reference) is converted to SI on load; defaults are SI."""
+    (marked "converts" in this reference) is converted to SI on load; defaults are SI.
+    Once loaded, a config is SI throughout and this section reads m, kg, s."""
 
     length: Literal[tuple(LENGTH_UNITS)] = Field("m", description="length unit: m, cm or mm (SoftRobots scenes: mm)")
     mass: Literal[tuple(MASS_UNITS)] = Field("kg", description="mass unit: kg or g (SoftRobots scenes: kg)")
@@ -717,16 +718,18 @@ class PipelineConfig(_Section):
     @model_validator(mode="before")
     @classmethod
     def _to_si(cls, data: Any) -> Any:
-        return convert_to_si(cls, data) if isinstance(data, dict) else data
-
-    @model_validator(mode="after")
-    def _files_in_kg(self) -> "PipelineConfig":
-        if self.assemble.source == "files" and self.units.mass != "kg":
+        if not isinstance(data, dict):
+            return data
+        units, assemble = data.get("units"), data.get("assemble")
+        if (
+            isinstance(units, dict) and units.get("mass", "kg") != "kg"
+            and isinstance(assemble, dict) and assemble.get("source") == "files"
+        ):
             raise ValueError(
                 "matrix files (assemble.source: files) are read in kg and N/m; a SOFA dump of a scene in "
                 "mm, kg and s already is (state the scene's mass unit as kg)"
             )
-        return self
+        return convert_to_si(cls, data)
 
     def section(self, *names: str) -> dict[str, Any]:
         """The named sections as plain JSON-able dicts (what provenance hashes)."""

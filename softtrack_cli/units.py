@@ -147,8 +147,9 @@ def convert_to_si(model: type[BaseModel], raw: dict[str, Any]) -> dict[str, Any]
     Returns
     -------
     dict
-        The same mapping with every dimensioned value in SI. Unknown unit names are left
-        alone (the schema refuses them with their key path), and so is everything else.
+        The same mapping with every dimensioned value in SI and ``units`` set to SI.
+        Unknown unit names are left alone (the schema refuses them with their key path),
+        and so is everything else.
     """
     spec = raw.get("units")
     if not isinstance(spec, dict):
@@ -162,7 +163,11 @@ def convert_to_si(model: type[BaseModel], raw: dict[str, Any]) -> dict[str, Any]
         return raw
     if units == {"length": "m", "mass": "kg", "time": "s"}:
         return raw
-    return _convert(model, raw, units)
+    converted = _convert(model, raw, units)
+    # The values are SI now: say so, so that validating a dump of the config again
+    # (``model_validate(config.model_dump())``) does not convert twice.
+    converted["units"] = {"length": "m", "mass": "kg", "time": "s"}
+    return converted
 
 
 def is_si(raw: dict[str, Any]) -> bool:

@@ -138,6 +138,10 @@ def test_conversion_touches_dimensioned_keys_only_and_not_defaults():
     assert c.simulate.push.force == pytest.approx((0.0, 0.0, 0.002))
     assert c.bound.f_min == 0.2 and c.certify.s_bar is None  # untouched and defaults
     assert PipelineConfig.model_validate(beam_si()).mesh.fixed is None  # SI config: nothing converted
+    # once loaded the config is SI and says so: validating its dump again converts nothing
+    assert c.units.length == "m"
+    again = PipelineConfig.model_validate(c.model_dump(mode="json", by_alias=True))
+    assert again == c
 
 
 def test_bad_units_and_values_are_located(tmp_path):

@@ -58,10 +58,9 @@ def _damping(config: PipelineConfig, structure) -> tuple[float, float]:
 def build_from_mesh(ctx: StageContext, progress) -> MechanicalModel:
     """The mechanical model from the ``mesh`` artifact and the config."""
     from ..fem.build import assemble_structure, model_from_structure
+    from ..fem.mass import density_for_total_mass
     from ..fem.outputs import OutputSpecError, UnknownOutputError
     from .mesh_stage import body_from_artifact
-
-    from ..fem.mass import density_for_total_mass
 
     config = ctx.config
     body = body_from_artifact(ctx.inputs["mesh"])

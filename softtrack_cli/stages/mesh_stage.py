@@ -71,7 +71,7 @@ def generate_body(section: MeshSection, base_dir: Path, progress=None) -> tuple[
     return BodyMesh(nodes=nodes, tets=tets, fixed_nodes=np.zeros(0, np.int64), cables=(), markers=(), source=f"surface {s.path}"), None
 
 
-def _file_indices(indices: list[int], file_index: np.ndarray | None, n_nodes: int) -> np.ndarray:
+def _file_indices(indices: list[int], file_index: np.ndarray | None) -> np.ndarray:
     """Node indices given in the mesh file's numbering, as mesh node indices.
 
     Raises
@@ -111,7 +111,7 @@ def _select_fixed(section: MeshSection, nodes: np.ndarray, file_index: np.ndarra
             elif sel.points is not None:
                 selector = select.PointsSelector(points=np.asarray(sel.points, dtype=float), tol=sel.tolerance, name=name)
             else:
-                indices = _file_indices(sel.nodes, file_index, len(nodes))
+                indices = _file_indices(sel.nodes, file_index)
                 selector = select.IndexSelector(indices=indices, name=name)
             idx = selector.select(nodes)
         except InputError as exc:
