@@ -453,10 +453,21 @@ class ObjectiveWeights(_Section):
 
 
 class ControllerSection(_Section):
-    """Stage ``synth-controller``: the PI-like tracking controller by LMI (33'), method.md §6."""
+    """Stage ``synth-controller``: the tracking controller by LMI (33'), method.md §6, §6b.
 
-    reference: Literal["decoupled", "plant"] = Field(
-        "decoupled", description="reference model: decoupled lags per tracked output (s* = wanted output), or the plant"
+    The default law is model-following (method.md §6b): the reference model is the design model,
+    driven by the shaped feedforward ``s*`` that makes its tip follow the wanted trajectory
+    exactly, and the feedback acts on ``x̂_r − x_r*`` only, so it rejects what the model does not
+    know (modelling error, disturbances) and is not driven by the reference.
+    """
+
+    reference: Literal["model-following", "decoupled", "plant"] = Field(
+        "model-following",
+        description="model-following (the design model driven by the shaped feedforward, feedback on x̂ − x*), "
+        "decoupled lags per tracked output (the paper's), or the plant with the paper's law",
+    )
+    chain: Literal["direct", "zoh"] = Field(
+        "direct", description="decoupled: chains defined directly in discrete time (exactly invertible) or the toolbox's zero-order hold"
     )
     pole_choice: Literal["slowest", "fastest"] = Field("slowest", description="decoupled: which reduced poles set the lags")
     reference_pole_factor: PositiveFloat = Field(1.5, description="decoupled: lag poles at this × the reduced poles' real parts")
@@ -468,7 +479,9 @@ class ControllerSection(_Section):
     structure: Literal["full", "block-diagonal"] = Field(
         "full", description="full X_t (33'), or the paper's literal block-diagonal (33), infeasible with integral action"
     )
-    feedforward: bool = Field(False, description="u_ff = N s* with B_r N = B_r* (beyond the paper)")
+    feedforward: bool = Field(
+        False, description="decoupled/plant: u_ff = N s* with B_r N = B_r* (beyond the paper); the model-following law always has its feedforward"
+    )
     condition_bound: float = Field(
         1e4, gt=1, le=1e8,
         description="x̄ of t I ⪯ X_t ⪯ x̄ t I: the optimum of (33') is not attained without it and sits on it (lmi/controller.py)",
@@ -478,6 +491,16 @@ class ControllerSection(_Section):
         "auto",
         description="SDP solver of (33''): 'auto' = 'structured' (CVXOPT with the Kronecker Schur complement, lmi/structured.py; cvxpy's path if it fails), or one through cvxpy",
     )
+
+    @model_validator(mode="after")
+    def _law(self) -> "ControllerSection":
+        if self.reference == "model-following":
+            if self.structure != "full":
+                raise ValueError("the model-following law is designed with structure 'full' (33') only")
+            if self.feedforward:
+                raise ValueError("'feedforward' is for the decoupled and plant references: the "
+                                 "model-following law always applies its feedforward s*")
+        return self
 
 
 # --------------------------------------------------------------------------------------
@@ -512,12 +535,20 @@ class CertifySection(_Section):
 # --------------------------------------------------------------------------------------
 
 
+MoveTime = Union[PositiveFloat, Literal["auto"]]
+
+
 class PointToPointSpec(_Section):
     """Point-to-point moves through tip targets (Fig. 7, 8)."""
 
     targets: list[Vec3] = Field(min_length=1, description="tip displacements from rest, m, visited in turn")
     hold: PositiveFloat = Field(6.0, description="time at each target, s")
     lead: float = Field(0.2, ge=0, description="time at rest before the first move, s")
+    move_time: MoveTime | None = Field(
+        "auto",
+        description="each move is a minimum-jerk transition of this duration, s; auto: the shortest whole number of "
+        "periods (at least 2) whose shaped input stays within the tension limits; null: steps (the paper's)",
+    )
 
 
 class PushSpec(_Section):
@@ -528,6 +559,7 @@ class PushSpec(_Section):
     duration: PositiveFloat = Field(0.2, description="how long the force acts, s")
     settle: PositiveFloat = Field(4.0, description="time on target before the push, s")
     after: PositiveFloat = Field(4.0, description="time after the push, s")
+    move_time: MoveTime | None = Field("auto", description="the approach to the target, as point_to_point.move_time")
 
 
 class SinusoidSpec(_Section):
@@ -537,6 +569,7 @@ class SinusoidSpec(_Section):
     frequency: PositiveFloat = Field(0.2, description="Hz, below Nyquist")
     duration: PositiveFloat = Field(10.0, description="s")
     axis: Literal["x", "y", "z"] = "x"
+    lead: float = Field(0.2, ge=0, description="time at rest before the sine starts, s")
 
 
 class BeyondSpec(_Section):
@@ -545,6 +578,135 @@ class BeyondSpec(_Section):
     direction: Vec3 = Field((1.0, 0.0, 0.0), description="direction of the target from rest")
     factor: float = Field(1.5, gt=1, description="target distance as a multiple of the reachable one")
     hold: PositiveFloat = Field(3.0, description="s")
+
+
+OutputName = Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_.]*$")]
+
+
+class _TrajectoryBase(_Section):
+    """Common keys of a wanted trajectory (simulate.trajectories)."""
+
+    name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_-]*$", description="the trajectory's name (plots, metrics)")
+    lead: float = Field(0.2, ge=0, description="time at rest first, s")
+    lead_in: float = Field(
+        1.0, ge=0, description="a C² quintic from rest to the trajectory's start (position, velocity, acceleration), s"
+    )
+    allow_saturation: bool = Field(
+        False, description="run it even when its shaped input leaves the tension limits (a warning instead of an error)"
+    )
+
+
+class SineTrajectory(_TrajectoryBase):
+    """``centre + amplitude sin(2π f t)`` on one tracked output."""
+
+    kind: Literal["sine"]
+    axes: list[OutputName] = Field(["tip.x"], min_length=1, max_length=1, description="the tracked output")
+    amplitude: PositiveFloat = Field(description="m")
+    frequency: PositiveFloat = Field(description="Hz, below Nyquist")
+    duration: PositiveFloat = Field(10.0, description="s")
+    centre: float = Field(0.0, description="offset from rest, m")
+
+
+class CircleTrajectory(_TrajectoryBase):
+    """A circle in the plane of two tracked outputs, from ``centre + (R, 0)``, counter-clockwise."""
+
+    kind: Literal["circle"]
+    axes: list[OutputName] = Field(["tip.x", "tip.y"], min_length=2, max_length=2, description="the plane")
+    radius: PositiveFloat = Field(description="m")
+    period: PositiveFloat = Field(description="s per turn")
+    repetitions: PositiveFloat = Field(1.0, description="turns")
+    centre: tuple[float, float] = Field((0.0, 0.0), description="offset from rest in the plane, m")
+
+
+class Figure8Trajectory(_TrajectoryBase):
+    """The Lissajous 1:2 figure-8 ``centre + (a sin θ, b sin 2θ)`` in the plane of two tracked outputs."""
+
+    kind: Literal["figure8"]
+    axes: list[OutputName] = Field(["tip.x", "tip.y"], min_length=2, max_length=2, description="the plane")
+    size: tuple[PositiveFloat, PositiveFloat] = Field(description="half-widths (a, b) along the two axes, m")
+    period: PositiveFloat = Field(description="s per figure")
+    repetitions: PositiveFloat = Field(1.0, description="figures")
+    centre: tuple[float, float] = Field((0.0, 0.0), description="offset from rest in the plane, m")
+
+
+class MoveTrajectory(_TrajectoryBase):
+    """A minimum-jerk point-to-point move from rest, then held."""
+
+    kind: Literal["minimum-jerk"]
+    axes: list[OutputName] = Field(["tip.x", "tip.y", "tip.z"], min_length=1, description="the tracked outputs moved")
+    target: list[float] = Field(min_length=1, description="one value per axis, m")
+    move_time: PositiveFloat = Field(description="duration of the move, s")
+    hold: PositiveFloat = Field(2.0, description="time held at the target, s")
+
+    @model_validator(mode="after")
+    def _sizes(self) -> "MoveTrajectory":
+        if len(self.target) != len(self.axes):
+            raise ValueError(f"'target' has {len(self.target)} values for {len(self.axes)} axes")
+        return self
+
+
+class WaypointTrajectory(_TrajectoryBase):
+    """Waypoints joined by a C² cubic spline under speed and acceleration limits."""
+
+    kind: Literal["waypoints"]
+    axes: list[OutputName] = Field(["tip.x", "tip.y", "tip.z"], min_length=1, description="the tracked outputs")
+    points: list[list[float]] = Field(min_length=2, description="waypoints, one value per axis each, m")
+    times: list[float] | None = Field(None, description="s, increasing from 0; default: chosen from the limits")
+    max_speed: PositiveFloat | None = Field(None, description="m/s")
+    max_acceleration: PositiveFloat | None = Field(None, description="m/s²")
+
+    @model_validator(mode="after")
+    def _sizes(self) -> "WaypointTrajectory":
+        bad = [i for i, p in enumerate(self.points) if len(p) != len(self.axes)]
+        if bad:
+            raise ValueError(f"waypoint {bad[0]} has {len(self.points[bad[0]])} values for {len(self.axes)} axes")
+        if self.times is not None and len(self.times) != len(self.points):
+            raise ValueError(f"'times' has {len(self.times)} values for {len(self.points)} waypoints")
+        if self.times is None and self.max_speed is None and self.max_acceleration is None:
+            raise ValueError("without 'times', give max_speed or max_acceleration")
+        return self
+
+
+class TrajectoryUnits(_Section):
+    """Units of a trajectory file's columns (converted to SI on load)."""
+
+    time: Literal["s", "ms"] = Field("s", description="time column")
+    length: Literal["m", "cm", "mm", "um"] = Field("m", description="tip coordinates")
+
+
+class FileTrajectory(_TrajectoryBase):
+    """A time series from a file: CSV with a header (``t, tip.x, ...``), NPZ or HDF5 arrays.
+
+    Resampled to ``assemble.h`` by a C² cubic spline through its samples (not-a-knot ends), or
+    taken as it is when sampled at ``h`` already; the time column is shifted to start at 0.
+    """
+
+    kind: Literal["file"]
+    path: Path = Field(description="the file; relative to the config file")
+    format: Literal["auto", "csv", "npz", "hdf5"] = Field("auto", description="auto: from the extension")
+    units: TrajectoryUnits = TrajectoryUnits()
+    time_column: str = Field("t", description="name of the time column / array / dataset")
+    group: str | None = Field(None, description="HDF5: the group holding the datasets")
+
+
+TrajectorySpec = Annotated[
+    Union[SineTrajectory, CircleTrajectory, Figure8Trajectory, MoveTrajectory, WaypointTrajectory, FileTrajectory],
+    Field(discriminator="kind"),
+]
+
+
+class ShapingSpec(_Section):
+    """Exact reference shaping (method.md §6b; lmi/shaping.py)."""
+
+    enabled: bool = Field(
+        True, description="shape s* so that the reference model's output is the wanted trajectory (the model-following law is always shaped)"
+    )
+    tension_margin: float = Field(
+        0.01, ge=0, description="kept inside the tension limits for the feedback, N"
+    )
+    internal_rows: bool = Field(
+        True, description="let the references of internal tracked rows (cable combinations, wanted 0) keep the tensions within limits"
+    )
 
 
 class SimulateSection(_Section):
@@ -558,16 +720,33 @@ class SimulateSection(_Section):
     impulse_tol: float = Field(1e-9, gt=0, le=1e-3, description="relative energy where the impulse responses are cut")
     anti_windup: Literal["back-calculation", "conditional", "none"] = Field("back-calculation", description="integrator anti-windup")
     back_calculation_gain: float = Field(1.0, gt=0, lt=2, description="1 removes the saturated part in one sample")
-    feedforward: bool = Field(False, description="apply u_ff = N s* (needs controller.feedforward)")
+    feedforward: bool | None = Field(
+        None, description="apply u_ff = N s*; null: as designed (always for the model-following law)"
+    )
     noise_std: float = Field(0.0, ge=0, description="measurement noise standard deviation, output units (m)")
     seed: int = Field(0, ge=0, description="seed of the noise")
     marker: str = Field("tip", description="marker pushed and reported")
     open_loop_baseline: bool = Field(True, description="also run the open-loop static-inverse baseline (Fig. 5, 6)")
     manifold_radius_sq: PositiveFloat | None = Field(None, description="check ‖x_r‖² against this radius (from certify)")
+    shaping: ShapingSpec = ShapingSpec()
     point_to_point: PointToPointSpec | None = PointToPointSpec(targets=[(0.005, 0.0, 0.0), (0.0, 0.005, 0.0)])
     push: PushSpec | None = PushSpec(target=(0.005, 0.0, 0.0), force=(0.0, 0.015, 0.0))
     sinusoid: SinusoidSpec | None = SinusoidSpec()
     beyond_workspace: BeyondSpec | None = BeyondSpec()
+    trajectories: list[TrajectorySpec] = Field(
+        [], description="wanted trajectories: sine, circle, figure8, minimum-jerk, waypoints, file (see their keys)"
+    )
+
+    @model_validator(mode="after")
+    def _names(self) -> "SimulateSection":
+        names = [t.name for t in self.trajectories]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"trajectory names must be unique: {', '.join(dup)} repeated")
+        builtin = {"point-to-point", "push", "sinusoid", "beyond-workspace"} & set(names)
+        if builtin:
+            raise ValueError(f"trajectory name {sorted(builtin)[0]!r} is a built-in scenario's")
+        return self
 
 
 # --------------------------------------------------------------------------------------

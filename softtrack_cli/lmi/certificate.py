@@ -202,13 +202,23 @@ def _closed_loop_bounded(design: LoopDesign, uncertainty: str = "complement"
     Bperp = X(_uncertainty_basis(design, uncertainty))
     ne = Bperp.shape[1]
     BL = B_r @ L
+    Be_top = [BL, B_r, _zero((r, N - m))] if N > m else [BL, B_r]
+    A_err = X(design.A_o) - X(design.K_o) @ X(design.C_o)
+    if design.follows_model:
+        # ξ = (e_t, x_i, e_o): the reference generator x_r* is outside the loop and s* does
+        # not enter it (method.md §6b)
+        nz = r + p_t
+        G = _bblock([[A_r - BL, -(B_r @ L_i)] + Be_top,
+                     [C_t, X(np.eye(p_t)), _zero((p_t, n_o))],
+                     [_zero((n_o, nz)), A_err]])
+        Bt = _zero((nz + n_o, 0))
+        Et = _bblock([[Bperp], [_zero((p_t, ne))], [Bperp], [_zero((N, ne))]])
+        return G, Bt, Et
     # A_c − B̄ K_c with K_c = [L, L + L*, L_i]
     row_e = [A_r - BL, (A_r - A_s) - B_r @ (L + L_star), -(B_r @ L_i)]
     row_s = [_zero((r, r)), A_s, _zero((r, p_t))]
     row_i = [C_t, C_t - C_s, X(np.eye(p_t))]
     # B_e = [[B_r L, B̃_r], 0, 0], B̃_r = [B_r, 0, …, 0]
-    Be_top = [BL, B_r, _zero((r, N - m))] if N > m else [BL, B_r]
-    A_err = X(design.A_o) - X(design.K_o) @ X(design.C_o)
     nz = 2 * r + p_t
     G = _bblock([row_e + Be_top,
                  row_s + [_zero((r, n_o))],
@@ -220,22 +230,34 @@ def _closed_loop_bounded(design: LoopDesign, uncertainty: str = "complement"
     return G, Bt, Et
 
 
+def _n_xi(design: LoopDesign) -> int:
+    """States of ξ: ``2r + p_t + n_o`` (``r + p_t + n_o`` without the reference generator)."""
+    return (1 if design.follows_model else 2) * design.r + design.p_t + design.n_observer
+
+
 def transformation_T(design: LoopDesign) -> np.ndarray:
-    """``T`` of (37): ``(x_r, x_r*, x_i, e_o) ↦ (e_t, x_r*, x_i, e_o)``, (n_ξ, n_ξ), exact."""
+    """``T`` of (37): ``(x_r, x_r*, x_i, e_o) ↦ (e_t, x_r*, x_i, e_o)``, (n_ξ, n_ξ), exact.
+
+    The identity for the model-following law: its ξ has no ``x_r*`` (method.md §6b).
+    """
     r = design.r
-    n = 2 * r + design.p_t + design.n_observer
-    T = np.eye(n)
-    T[:r, r:2 * r] = -np.eye(r)
+    T = np.eye(_n_xi(design))
+    if not design.follows_model:
+        T[:r, r:2 * r] = -np.eye(r)
     return T
 
 
 def reduced_state_rows(design: LoopDesign) -> np.ndarray:
-    """``C_x`` (r, n_ξ): ``x_r = e_t + x_r* = C_x ξ`` (the ``x_r`` rows of ``T⁻¹``)."""
+    """``C_x`` (r, n_ξ): ``x_r = e_t + x_r* = C_x ξ`` (the ``x_r`` rows of ``T⁻¹``).
+
+    For the model-following law, the ``e_t`` rows: ``x_r = e_t + x_r*`` with ``x_r*`` the
+    known reference state, bounded apart (:func:`certify_iss`, ``reference_state_bound``).
+    """
     r = design.r
-    n = 2 * r + design.p_t + design.n_observer
-    C = np.zeros((r, n))
+    C = np.zeros((r, _n_xi(design)))
     C[:, :r] = np.eye(r)
-    C[:, r:2 * r] = np.eye(r)
+    if not design.follows_model:
+        C[:, r:2 * r] = np.eye(r)
     return C
 
 
@@ -256,6 +278,34 @@ def build_closed_loop(design: LoopDesign, *, uncertainty: str = "complement") ->
     """
     G, Bt, Et = _closed_loop_bounded(design, uncertainty)
     return ClosedLoop(G.mid, Bt.mid, Et.mid, transformation_T(design))
+
+
+def reference_state_gain(design: LoopDesign, *, rtol: float = 1e-12) -> float:
+    """``Σ_j ‖A_r^j B_r‖₂``: ``‖x_r*,k‖ ≤ s̄`` times it for any reference with ``‖s*‖ ≤ s̄`` from
+    rest (the model-following law's reference generator, method.md §6b).
+
+    The sum is truncated when the terms fall below ``rtol`` of the first, and the rest bounded
+    through a power ``q`` with ``θ = ‖A_r^q‖₂ < 1``: ``Σ_{j≥J} ≤ Σ_{i<q} ‖A_r^{J+i} B_r‖/(1 − θ)``.
+    """
+    A = np.asarray(design.reduced.A, float)
+    X = np.asarray(design.reduced.B, float)
+    total, first = 0.0, None
+    for _ in range(1_000_000):
+        t = float(np.linalg.norm(X, 2))
+        first = t if first is None else first
+        total += t
+        X = A @ X
+        if t <= rtol * first:
+            break
+    P, q, theta = A.copy(), 1, float(np.linalg.norm(A, 2))
+    while theta >= 1.0 and q < 100_000:
+        P, q = P @ A, q + 1
+        theta = float(np.linalg.norm(P, 2))
+    rest = 0.0
+    for _ in range(q):
+        rest += float(np.linalg.norm(X, 2))
+        X = A @ X
+    return total + rest / (1.0 - theta)
 
 
 def spectral_radius(A: np.ndarray) -> float:
@@ -358,11 +408,13 @@ def dual_lmi35_matrix(design: LoopDesign, Q: np.ndarray, alpha: float, gamma: fl
     G, Bt, Et = _closed_loop_bounded(design, uncertainty)
     Qb = Bounded.exact(Q)
     a1 = one_minus(alpha)
-    inv_w = Bounded(np.asarray(1.0 / omega), np.asarray(2.0 * 2.0 ** -53 / omega))
     inv_g = Bounded(np.asarray(1.0 / gamma), np.asarray(2.0 * 2.0 ** -53 / gamma))
     GQG = _symmetrised(G @ (Qb @ G.T))
-    BB = _symmetrised(Bt @ Bt.T) * inv_w
     EE = _symmetrised(Et @ Et.T) * inv_g
+    if Bt.shape[1] == 0:        # no reference input (the model-following error loop): no ω
+        return GQG + EE * a1 - Qb * a1
+    inv_w = Bounded(np.asarray(1.0 / omega), np.asarray(2.0 * 2.0 ** -53 / omega))
+    BB = _symmetrised(Bt @ Bt.T) * inv_w
     return GQG + (BB + EE) * a1 - Qb * a1
 
 
@@ -961,9 +1013,10 @@ def certify_iss(
     solver_options: dict | None = None,
     margin: float = VERIFY_MARGIN_REL,
     with_l1: bool = True,
+    reference_state_bound: float | None = None,
     progress: Callable[[str, float], None] | None = None,
 ) -> ISSCertificate:
-    """Certify ISS of the loop (35) and the invariant manifold (41) (method.md §7).
+    """Certify ISS of the loop (35) and the invariant manifold (41) (method.md §7, §6b).
 
     Parameters
     ----------
@@ -995,6 +1048,12 @@ def certify_iss(
         Margin of the (35) re-check, relative to each row (:func:`verify_iss`).
     with_l1 : bool
         Also compute the ℓ1 bound.
+    reference_state_bound : float, optional
+        The model-following law only (method.md §6b): ``X̄* ≥ max_k ‖x_r*,k‖`` over the
+        references the certificate is to cover. Its loop (35) is the error loop
+        ``ξ = (e_t, x_i, e_o)`` with ``ε`` as only input (``s̄`` does not enter it), whose
+        manifold bounds ``‖e_t‖² ≤ r_e²``; then ``‖x_r‖ ≤ X̄* + r_e`` and the radius reported is
+        ``(X̄* + r_e)²`` (``info["error_radius_sq"]`` keeps ``r_e²``).
     progress : callable(message, fraction), optional
 
     Returns
@@ -1020,6 +1079,17 @@ def certify_iss(
         raise InputError(f"workspace level c must be > 0, got {workspace_level!r}")
     if not 0 < alpha_tol < 1:
         raise InputError(f"alpha_tol must lie in (0, 1), got {alpha_tol!r}")
+    x_star_bound = 0.0
+    if design.follows_model:
+        x_star_bound = 0.0 if reference_state_bound is None else float(reference_state_bound)
+        if not (np.isfinite(x_star_bound) and x_star_bound >= 0):
+            raise InputError(f"reference_state_bound must be finite and ≥ 0, got "
+                             f"{reference_state_bound!r}")
+    elif reference_state_bound is not None:
+        raise InputError("reference_state_bound is for the model-following law only")
+    s_bar_record = float(s_bar)
+    if design.follows_model:
+        s_bar = 0.0            # s* does not enter the error loop (method.md §6b)
 
     def report(msg: str, frac: float) -> None:
         if progress is not None:
@@ -1030,7 +1100,7 @@ def certify_iss(
     rho = spectral_radius(loop.G)
     a_max = 1.0 - rho * rho
     common = dict(variant=variant, normalisation=normalisation, solver=solver, eta=float(eta),
-                  s_bar=float(s_bar), spectral_radius_G=rho, alpha_max=a_max,
+                  s_bar=s_bar_record, spectral_radius_G=rho, alpha_max=a_max,
                   workspace_level=workspace_level, alpha_tol=alpha_tol)
     if not rho < 1.0:
         return _fail(f"the reduced closed loop (22) is unstable: ρ(G) = {rho:.6f} ≥ 1, so no "
@@ -1137,18 +1207,31 @@ def certify_iss(
     obj = gamma * float(eta) ** 2 + omega * float(s_bar) ** 2
     r_t = _round_up(obj / (best_alpha * k_t))
     r_p = _round_up(obj / (best_alpha * k_p))
+    if design.follows_model:
+        # ‖x_r‖ ≤ ‖x_r*‖ + ‖e_t‖ ≤ X̄* + r_e (method.md §6b)
+        info["error_radius_sq"] = {"tight": r_t, "paper": r_p}
+        info["reference_state_bound"] = x_star_bound
+        r_t = _round_up((x_star_bound + np.sqrt(r_t)) ** 2)
+        r_p = _round_up((x_star_bound + np.sqrt(r_p)) ** 2)
     r_main = r_t if normalisation == "tight" else r_p
     r_paper_opt = None
     if normalisation == "tight" and variant == "optimise":
         evp = _SteinEvaluator(loop, T_inv, eta, s_bar)
         a_p = _search_alpha(lambda a: evp(a).radius_sq, a_max, None, alpha_tol)
         r_paper_opt = evp(a_p).radius_sq
+        if design.follows_model:
+            r_paper_opt = (x_star_bound + np.sqrt(r_paper_opt)) ** 2
         info["alpha_paper_optimised"] = a_p
     l1 = None
     if with_l1:
         report("certify: ℓ1 impulse-response bound", 0.9)
         try:
             l1 = l1_bound(loop, C_x, eta, s_bar)
+            if design.follows_model:
+                from dataclasses import replace as _dc_replace
+
+                sup = l1.sup_x_r + x_star_bound
+                l1 = _dc_replace(l1, sup_x_r=sup, radius_sq=sup * sup)
         except NumericalError as exc:          # informative only: never blocks (35)
             info["l1_error"] = str(exc)
     pct = None if workspace_level is None else 100.0 * r_main / workspace_level

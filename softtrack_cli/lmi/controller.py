@@ -293,12 +293,13 @@ def check_integral_action(A_r: np.ndarray, B_r: np.ndarray, C_t: np.ndarray, *,
     return rc
 
 
-def check_stabilisability(A_r: np.ndarray, B_r: np.ndarray, ref: ReferenceModel,
+def check_stabilisability(A_r: np.ndarray, B_r: np.ndarray, ref: ReferenceModel | None,
                           alpha_c: float, *, rcond_tol: float = RANK_RCOND_TOL) -> None:
     """What ``ρ(A_c − B̄K_c) < √(1 − α_c)`` needs of the plant and of the reference model.
 
     - The reference model's modes are not affected by the controller (the ``x_r*`` block of
-      (21) has no input): ``ρ(A_r*)² < 1 − α_c``.
+      (21) has no input): ``ρ(A_r*)² < 1 − α_c`` (``ref=None``: the model-following loop, whose
+      reference generator is outside the loop).
     - Every mode ``λ`` of ``A_r`` with ``|λ| ≥ √(1 − α_c)`` must be controllable (PBH on
       ``[A_r − λI, B_r]`` by conditioning).
 
@@ -307,7 +308,7 @@ def check_stabilisability(A_r: np.ndarray, B_r: np.ndarray, ref: ReferenceModel,
     DesignImpossibleError
     """
     thr = float(np.sqrt(1.0 - alpha_c))
-    rho_s = float(np.max(np.abs(np.linalg.eigvals(ref.A_s))))
+    rho_s = 0.0 if ref is None else float(np.max(np.abs(np.linalg.eigvals(ref.A_s))))
     if rho_s >= thr:
         raise DesignImpossibleError(
             f"the decay rate α_c = {alpha_c:g} asks ρ < {thr:.5f}, but the reference model "
@@ -376,6 +377,45 @@ def loop_matrices(A_r: np.ndarray, B_r: np.ndarray, C_t: np.ndarray, ref: Refere
     B_D = Z((2 * r + p_t, N))
     B_D[:r, :m] = B_r
     return LoopMatrices(A_c, B_bar, B_s, B_eps, C_tilde, B_D, r, p_t)
+
+
+def error_loop_matrices(A_r: np.ndarray, B_r: np.ndarray, C_t: np.ndarray, *,
+                        uncertainty: str = "complement", q_d: int = 0) -> LoopMatrices:
+    """The loop of the model-following law (method.md §6b): ``z_e = (e_t, x_i)``, no reference input.
+
+    With the design model as reference model (``A_r* = A_r``, ``B_r* = B_r``, ``C_t* = C_t``), the
+    feedforward ``u_ff = s*`` and the feedback on ``x̂_r − x_r*`` (``K_c = [L, 0, L_i]``), (21)
+    splits: ``x_r*⁺ = A_r x_r* + B_r s*`` is the reference generator, and ::
+
+        z_e⁺ = (A_e − B̄_e K_e) z_e + B̄_e w + B_ε,e ε,     K_e = [L, L_i],
+        A_e = [[A_r, 0], [C_t, I]],   B̄_e = [B_r; 0],   B_ε,e = [B_r⊥; 0] (or [I; 0]),
+        C̃_e = [C_t, 0]   (y_t − y_t* = C_t e_t),
+
+    with no ``s*`` term at all: the tracking error is not driven by the reference. (33') is
+    solved on this loop (its ``ω_t`` block is empty).
+
+    Returns
+    -------
+    LoopMatrices
+        ``n_z = r + p_t``, ``B_s`` with no column, ``r`` and ``p_t`` as for (21).
+    """
+    r, m = B_r.shape
+    p_t = C_t.shape[0]
+    Z = np.zeros
+    A_c = np.block([[A_r, Z((r, p_t))], [C_t, np.eye(p_t)]])
+    B_bar = np.vstack([B_r, Z((p_t, m))])
+    if uncertainty == "complement":
+        Be = orthonormal_complement(B_r)
+    elif uncertainty == "full":
+        Be = np.eye(r)
+    else:
+        raise InputError(f"uncertainty must be 'complement' or 'full', got {uncertainty!r}")
+    B_eps = np.vstack([Be, Z((p_t, Be.shape[1]))])
+    C_tilde = np.hstack([C_t, Z((p_t, p_t))])
+    N = (int(q_d) + 1) * m
+    B_D = Z((r + p_t, N))
+    B_D[:r, :m] = B_r
+    return LoopMatrices(A_c, B_bar, Z((r + p_t, 0)), B_eps, C_tilde, B_D, r, p_t)
 
 
 def controller_lmi_matrix(loop: LoopMatrices, X_t: np.ndarray, K_c: np.ndarray, *,
@@ -593,12 +633,22 @@ def design_controller(
         if progress is not None:
             progress(msg, frac)
 
+    follows = reference.follows_model
+    if follows and structure != "full":
+        raise InputError("the model-following law is designed with structure 'full' (33') only")
     report("controller: integral action and stabilisability", 0.0)
     rc = check_integral_action(A_r, B_r, C_t)
-    check_stabilisability(A_r, B_r, reference, alpha_c)
-    N_ff = _feedforward(B_r, reference) if feedforward else None
-    loop = loop_matrices(A_r, B_r, C_t, reference, uncertainty=uncertainty,
-                         feedforward=N_ff, q_d=q_d)
+    if follows:
+        # the reference generator is outside the feedback loop: only the plant's slow modes
+        check_stabilisability(A_r, B_r, None, alpha_c)
+        N_ff = np.eye(m)
+        loop = error_loop_matrices(A_r, B_r, C_t, uncertainty=uncertainty, q_d=q_d)
+        w["omega"] = 0.0
+    else:
+        check_stabilisability(A_r, B_r, reference, alpha_c)
+        N_ff = _feedforward(B_r, reference) if feedforward else None
+        loop = loop_matrices(A_r, B_r, C_t, reference, uncertainty=uncertainty,
+                             feedforward=N_ff, q_d=q_d)
     R_u = input_basis(B_r)
 
     import cvxpy as cp
@@ -658,7 +708,7 @@ def design_controller(
             loop=loop, structure=structure, name=name, alpha_c=alpha_c, kappa_c=kappa_c,
             rho_u=rho_u, R_u=R_u, N_ff=N_ff, uncertainty=uncertainty, w=w,
             margin=delta_value, rc=rc, rep=rep, total_time=total_time, r=r,
-            rows=rows, solves=solves, **values)
+            rows=rows, solves=solves, follows=follows, **values)
         if design.verified:
             break
         attempt += 1
@@ -700,13 +750,15 @@ def _full_problem(cp, loop: LoopMatrices, R_u, alpha_c, kappa_c, rho_u, w, delta
     Y = cp.Variable((m, nz), name="Y")
     t = cp.Variable(nonneg=True, name="t")             # level of the normalisation X_t ⪰ t I
     b_beta = cp.Variable(nonneg=True, name="b_beta")  # 1/(β_t − δ/t)
-    b_omega = cp.Variable(nonneg=True, name="b_omega")
+    has_s = loop.B_s.shape[1] > 0  # the model-following loop has no reference input
+    b_omega = cp.Variable(nonneg=True, name="b_omega") if has_s else None
     b_gamma = cp.Variable(nonneg=True, name="b_gamma")
     BB, SS = _sym(loop.B_bar @ loop.B_bar.T), _sym(loop.B_s @ loop.B_s.T)
     EE = _sym(loop.B_eps @ loop.B_eps.T)
     mu = float(mu_design)
     lower = [[-(1 - alpha_c) * X],
-             [loop.A_c @ X - loop.B_bar @ Y, -X + b_beta * BB + b_omega * SS + b_gamma * EE],
+             [loop.A_c @ X - loop.B_bar @ Y,
+              -X + b_beta * BB + (b_omega * SS if has_s else 0) + b_gamma * EE],
              [loop.C_tilde @ X, None, -mu * np.eye(pt)]]
     sizes = [nz, nz, pt]
     if rho_u > 0:
@@ -716,7 +768,7 @@ def _full_problem(cp, loop: LoopMatrices, R_u, alpha_c, kappa_c, rho_u, w, delta
     Gb = sdp.symmetric_block([[-kappa_c * X], [R_u @ Y, -t * np.eye(m)]], [nz, m])
     w_sum = w["beta"] + w["gamma"] + w["omega"]
     objective = (w["beta"] * cp.inv_pos(b_beta) + w["gamma"] * cp.inv_pos(b_gamma)
-                 + w["omega"] * cp.inv_pos(b_omega) + w_sum * delta * cp.inv_pos(t))
+                 + (w["omega"] * cp.inv_pos(b_omega) if has_s else 0) + w_sum * delta * cp.inv_pos(t))
     n_M, n_G = M.shape[0], Gb.shape[0]
     cons = [cp.PSD(-M - t * delta * np.eye(n_M)), cp.PSD(-Gb - t * delta * np.eye(n_G)),
             cp.PSD(X - t * np.eye(nz)), cp.PSD(float(condition_bound) * t * np.eye(nz) - X)]
@@ -776,7 +828,8 @@ def _structured_problem(loop: LoopMatrices, R_u, alpha_c, kappa_c, rho_u, w, del
     X = pr.variable("X", (nz, nz), symmetric=True)
     Y = pr.variable("Y", (m, nz))
     t = pr.scalar("t")
-    b = {k: pr.scalar(k) for k in ("b_beta", "b_omega", "b_gamma")}
+    has_s = loop.B_s.shape[1] > 0  # the model-following loop has no reference input
+    b = {k: pr.scalar(k) for k in ("b_beta", "b_omega", "b_gamma") if has_s or k != "b_omega"}
     main = pr.block("(33'')", N)
     main.add(X, 0.5 * (1.0 - alpha_c) * E[0], E[0])
     main.add(X, -E[1] @ loop.A_c, E[0])
@@ -785,6 +838,7 @@ def _structured_problem(loop: LoopMatrices, R_u, alpha_c, kappa_c, rho_u, w, del
     main.add(X, -E[2] @ loop.C_tilde, E[0])
     outer = {"b_beta": _sym(loop.B_bar @ loop.B_bar.T), "b_omega": _sym(loop.B_s @ loop.B_s.T),
              "b_gamma": _sym(loop.B_eps @ loop.B_eps.T)}
+    outer = {k: v for k, v in outer.items() if k in b}
     for key, G in outer.items():
         main.add_scalar(b[key], -_sym(E[1] @ G @ E[1].T))
     main.add_constant(mu * E[2] @ E[2].T)
@@ -806,8 +860,11 @@ def _structured_problem(loop: LoopMatrices, R_u, alpha_c, kappa_c, rho_u, w, del
     e1, e2 = np.diag([1.0, 0.0]), np.diag([0.0, 1.0])
     weights = {}
     w_sum = w["beta"] + w["gamma"] + w["omega"]
-    for key, var, c_k in (("beta", b["b_beta"], w["beta"]), ("omega", b["b_omega"], w["omega"]),
-                          ("gamma", b["b_gamma"], w["gamma"]), ("level", t, w_sum * float(delta))):
+    terms = [("beta", b["b_beta"], w["beta"])]
+    if has_s:
+        terms.append(("omega", b["b_omega"], w["omega"]))
+    terms += [("gamma", b["b_gamma"], w["gamma"]), ("level", t, w_sum * float(delta))]
+    for key, var, c_k in terms:
         s_k = pr.scalar(f"s_{key}")
         epi = pr.block(f"s_{key} ≥ 1/{var.name}", 2)
         epi.add_constant(np.array([[0.0, 1.0], [1.0, 0.0]]))
@@ -832,7 +889,7 @@ def _solve_structured(loop, R_u, alpha_c, kappa_c, rho_u, w, delta, mu0, conditi
     vals = sol.values
     var = {"X": _Solved(vals["X"]), "Y": _Solved(vals["Y"]), "mu": float(mu0)}
     for key in ("t", "b_beta", "b_omega", "b_gamma"):
-        var[key] = _Solved(float(vals[key][0, 0]))
+        var[key] = _Solved(float(vals[key][0, 0])) if key in vals else None
     return var, rep
 
 
@@ -887,6 +944,9 @@ def _values(var: dict, structure: str, delta: float, literal_beta: float) -> dic
                              "positive; the solution cannot be rescaled to X_t ⪰ I")
     inv = {}
     for key in ("b_beta", "b_omega", "b_gamma"):
+        if var.get(key) is None:   # no reference input (model-following): ω_t = 0
+            inv[key] = 0.0
+            continue
         b = float(var[key].value)
         if not b > 0:
             raise NumericalError(f"controller LMI (33'): {key} = {b:g} ≤ 0, so the ISS gain "
@@ -936,7 +996,7 @@ def _solve_record(rep: sdp.SolveReport, margin: float) -> dict:
 
 def _assemble(*, X, Y, beta_t, omega_t, gamma_t, mu, level, loop, structure, name, alpha_c,
               kappa_c, rho_u, R_u, N_ff, uncertainty, w, margin, rc, rep, total_time, r, rows,
-              solves=()) -> ControllerDesign:
+              solves=(), follows: bool = False) -> ControllerDesign:
     Xv = _sym(np.asarray(X, float))
     K_c = np.linalg.solve(Xv, np.asarray(Y, float).T).T        # Y X⁻¹ (X symmetric)
     vals = dict(beta_t=float(beta_t), omega_t=float(omega_t), gamma_t=float(gamma_t),
@@ -951,8 +1011,12 @@ def _assemble(*, X, Y, beta_t, omega_t, gamma_t, mu, level, loop, structure, nam
                            controller_gain_bound_matrix(Xv, K_c, R_u, kappa_c), vm)
     rho = float(np.max(np.abs(np.linalg.eigvals(loop.A_c - loop.B_bar @ K_c))))
     ev = np.linalg.eigvalsh(Xv)
+    if follows:  # K_e = [L, L_i]: the feedback acts on x̂_r − x_r*, so L* = −L
+        L, L_star, L_i = K_c[:, :r], -K_c[:, :r], K_c[:, r:]
+    else:
+        L, L_star, L_i = K_c[:, :r], K_c[:, r:2 * r] - K_c[:, :r], K_c[:, 2 * r:]
     return ControllerDesign(
-        K_c=K_c, L=K_c[:, :r], L_star=K_c[:, r:2 * r] - K_c[:, :r], L_i=K_c[:, 2 * r:],
+        K_c=K_c, L=L, L_star=L_star, L_i=L_i,
         X_t=Xv, alpha_c=float(alpha_c), kappa_c=float(kappa_c), rho_u=float(rho_u), u_basis=R_u,
         spectral_radius=rho, loop=loop, feedforward=N_ff, structure=structure,
         uncertainty=uncertainty, weights=w, margin=float(margin), verify_margin=vm,

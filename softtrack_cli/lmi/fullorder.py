@@ -100,18 +100,21 @@ def controller_blocks(design: LoopDesign) -> ControllerBlocks:
     F_xi = np.zeros((m, n_o))
     F_xi[:, :r] = -design.L
     F_xi[:, r:r + m] = -np.eye(m)
-    F = np.hstack([F_xi, -design.L_star, -design.L_i])
-    n_c = n_o + r + p_t
+    # the model-following law's reference generator x_r* is driven by s* alone: outside the
+    # homogeneous loop (s* = 0 keeps it at 0), so it is no state of the loop
+    n_ref = 0 if design.follows_model else r
+    F = np.hstack([F_xi, -design.L_star[:, :n_ref], -design.L_i])
+    n_c = n_o + n_ref + p_t
     A_k = np.zeros((n_c, n_c))
     A_k[:n_o, :n_o] = design.A_o - design.K_o @ design.C_o + design.B_o @ F_xi
-    A_k[:n_o, n_o:n_o + r] = design.B_o @ (-design.L_star)
-    A_k[:n_o, n_o + r:] = design.B_o @ (-design.L_i)
-    A_k[n_o:n_o + r, n_o:n_o + r] = design.A_s
-    A_k[n_o + r:, n_o:n_o + r] = -design.C_s
-    A_k[n_o + r:, n_o + r:] = np.eye(p_t)
+    A_k[:n_o, n_o:n_o + n_ref] = design.B_o @ (-design.L_star[:, :n_ref])
+    A_k[:n_o, n_o + n_ref:] = design.B_o @ (-design.L_i)
+    A_k[n_o:n_o + n_ref, n_o:n_o + n_ref] = design.A_s[:n_ref, :n_ref]
+    A_k[n_o + n_ref:, n_o:n_o + n_ref] = -design.C_s[:, :n_ref]
+    A_k[n_o + n_ref:, n_o + n_ref:] = np.eye(p_t)
     B_k = np.zeros((n_c, p_m + p_t))
     B_k[:n_o, :p_m] = design.K_o
-    B_k[n_o + r:, p_m:] = np.eye(p_t)
+    B_k[n_o + n_ref:, p_m:] = np.eye(p_t)
     return ControllerBlocks(A_k=A_k, B_k=B_k, F=F, n_c=n_c)
 
 

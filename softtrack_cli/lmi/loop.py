@@ -12,6 +12,10 @@ Signals, with ``r`` reduced states, ``m`` cables, ``p_m`` measured and ``p_t`` t
 - integrator (20): ``x_i⁺ = x_i + (y_t − y_t*)``;
 - control law (15), (20): ``u = −L* x_r* − L x̂_r − d̂_u − L_i x_i (+ N_ff s*)``,
   where ``d̂_u`` is the first ``m`` entries of ``D̂_u``.
+
+The model-following law (method.md §6b) is the same equations with the design model as
+reference model (``A_s = A_r``, ``B_s = B_r``, ``C_s = C_t``), ``L* = −L`` and ``N_ff = I``:
+``u = s* − L (x̂_r − x_r*) − d̂_u − L_i x_i``.
 """
 
 from __future__ import annotations
@@ -52,6 +56,9 @@ class LoopDesign:
         ``N_ff`` with ``u_ff = N_ff s*`` (off when None).
     alpha_o, alpha_c : float
         Decay rates the designs were made for.
+    reference_kind : str
+        ``"model-following"``, ``"decoupled"`` or ``"plant"``
+        (:data:`~softtrack_cli.lmi.reference.KINDS`).
     """
 
     reduced: ReducedModel
@@ -69,6 +76,13 @@ class LoopDesign:
     feedforward: np.ndarray | None
     alpha_o: float
     alpha_c: float
+    reference_kind: str = "decoupled"
+
+    @property
+    def follows_model(self) -> bool:
+        """The model-following law: its reference generator ``x_r*`` is outside the feedback
+        loop (driven by ``s*`` only), so the homogeneous loop has no ``x_r*`` state."""
+        return self.reference_kind == "model-following"
 
     @property
     def r(self) -> int:

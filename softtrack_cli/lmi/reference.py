@@ -1,13 +1,23 @@
-"""The reference model (9) of the tracking controller (method.md §6).
+"""The reference model (9) of the tracking controller (method.md §6, §6b).
 
 ``x_r*⁺ = A_r* x_r* + B_r* s*``, ``y_r* = C_t* x_r*``, with as many states as the reduced
-model. Two kinds:
+model. Three kinds:
 
+- ``"model-following"`` (the default, method.md §6b): the design model itself, ``A_r* = A_r``,
+  ``B_r* = B_r``, ``C_t* = C_t``, with ``s*`` the cable tensions (about ``λ0``) that make its
+  tracked output the wanted trajectory (:mod:`~softtrack_cli.lmi.shaping`), applied as
+  feedforward ``u_ff = s*``; the feedback acts on ``x̂_r − x_r*`` only (``L* = −L``), so the
+  tracking error of the design model is not driven by the reference.
 - ``"decoupled"`` (the authors' toolbox, ``buildReferenceModel.m``): one chain of ``k = r/p_t``
-  first-order lags per tracked output, the outputs decoupled, unit DC gain, discretised at
-  ``h`` by zero-order hold. Its input ``s*`` is the wanted tracked output itself.
-- ``"plant"``: ``A_r* = A_r``, ``B_r* = B_r``, ``C_t* = C_t``; ``s*`` is then an
-  actuator-space reference.
+  first-order lags per tracked output, the outputs decoupled, unit DC gain. Its input ``s*`` is
+  an output-space reference. Each chain is defined directly in discrete time,
+  ``Π_l (1 − z_l)/(z − z_l)`` with ``z_l = e^{p_l h}`` (``discretisation="direct"``, default): no
+  finite zeros, so the reference input that reproduces a trajectory exactly is bounded and
+  needs ``k`` samples of preview. ``discretisation="zoh"`` is the toolbox's zero-order hold of
+  the continuous chain, whose sampling zeros lie outside the unit circle (about −9.9 for
+  ``k = 4``): its exact inverse diverges.
+- ``"plant"``: ``A_r* = A_r``, ``B_r* = B_r``, ``C_t* = C_t``, with the paper's law (``L*``
+  free, no feedforward); ``s*`` is an actuator-space reference.
 
 Pole rule of ``"decoupled"`` (this module's exact rule). The continuous-time poles ``λ_i`` of
 the reduced model are taken from ``A_cont`` when the model has it, else recovered from the
@@ -30,7 +40,10 @@ Realisation of one chain, poles ``p_1 … p_k`` (all < 0), input ``s``, output `
 ``ẋ_l = p_l x_l − p_l x_{l+1}`` for ``l < k``, ``ẋ_k = p_k x_k − p_k s``, ``y = x_1``: each lag has
 unit DC gain (every state equals ``s`` in steady state), so the chain has unit DC gain and
 well-scaled states. It has the transfer function ``Π_l (−p_l)/(σ − p_l)`` of the toolbox's
-companion-like chain rescaled to unit DC gain.
+companion-like chain rescaled to unit DC gain. Directly in discrete time, with
+``z_l = e^{p_l h}``: ``x_l⁺ = z_l x_l + (1 − z_l) x_{l+1}``, ``x_k⁺ = z_k x_k + (1 − z_k) s``, the
+transfer function ``Π_l (1 − z_l)/(z − z_l)``: the same poles and DC gain as the zero-order
+hold, without its sampling zeros.
 """
 
 from __future__ import annotations
@@ -47,6 +60,10 @@ from ..reduction.types import ReducedModel
 POLE_FACTOR = 1.5
 #: Relative tolerance under which two real parts count as the same (conjugate pairs).
 DISTINCT_RTOL = 1e-9
+#: Reference model kinds (module docstring); the first is the default.
+KINDS = ("model-following", "decoupled", "plant")
+#: Discretisations of the decoupled chains (module docstring); the first is the default.
+CHAIN_DISCRETISATIONS = ("direct", "zoh")
 
 
 @dataclass(frozen=True)
@@ -64,9 +81,11 @@ class ReferenceModel:
     h : float, s
         Sampling step.
     kind : str
-        ``"decoupled"`` or ``"plant"``.
+        One of :data:`KINDS`.
     poles_cont : (k,) float or None
         The continuous-time poles of each chain, 1/s (``"decoupled"`` only).
+    discretisation : str or None
+        ``"direct"`` or ``"zoh"`` for ``"decoupled"``, else None.
     """
 
     A_s: np.ndarray
@@ -75,6 +94,12 @@ class ReferenceModel:
     h: float
     kind: str
     poles_cont: np.ndarray | None = None
+    discretisation: str | None = None
+
+    @property
+    def follows_model(self) -> bool:
+        """The model-following law: feedforward ``s*``, feedback on ``x̂_r − x_r*``."""
+        return self.kind == "model-following"
 
     @property
     def dc_gain(self) -> np.ndarray:
@@ -111,7 +136,8 @@ def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]
 
 def decoupled_reference(model: ReducedModel, p_t: int | None = None, *,
                         pole_choice: str = "slowest",
-                        factor: float = POLE_FACTOR) -> ReferenceModel:
+                        factor: float = POLE_FACTOR,
+                        discretisation: str = CHAIN_DISCRETISATIONS[0]) -> ReferenceModel:
     """The ``"decoupled"`` reference model (module docstring for the exact pole rule).
 
     Parameters
@@ -123,6 +149,9 @@ def decoupled_reference(model: ReducedModel, p_t: int | None = None, *,
     pole_choice : {"slowest", "fastest"}
     factor : float, > 0
         Multiplier of the real parts (1.5).
+    discretisation : {"direct", "zoh"}
+        The chains defined directly in discrete time (no finite zeros), or the zero-order
+        hold of the continuous chains (the toolbox's).
 
     Returns
     -------
@@ -147,6 +176,9 @@ def decoupled_reference(model: ReducedModel, p_t: int | None = None, *,
             "the 'plant' reference model")
     if pole_choice not in ("slowest", "fastest"):
         raise InputError(f"pole_choice must be 'slowest' or 'fastest', got {pole_choice!r}")
+    if discretisation not in CHAIN_DISCRETISATIONS:
+        raise InputError(f"discretisation must be one of {CHAIN_DISCRETISATIONS}, got "
+                         f"{discretisation!r}")
     k = r // p_t
     re = np.sort(np.real(continuous_poles(model)))
     if np.any(re >= 0):
@@ -162,31 +194,41 @@ def decoupled_reference(model: ReducedModel, p_t: int | None = None, *,
         distinct = distinct[::-1]
     chosen = distinct[:k] + [distinct[min(k, len(distinct)) - 1]] * max(0, k - len(distinct))
     poles = factor * np.asarray(chosen)
-    Ak = np.diag(poles) - np.diag(poles[:-1], 1)
-    Bk = np.zeros((k, 1))
-    Bk[-1, 0] = -poles[-1]
     Ck = np.zeros((1, k))
     Ck[0, 0] = 1.0
-    A_c = np.kron(np.eye(p_t), Ak)
-    B_c = np.kron(np.eye(p_t), Bk)
     C_s = np.kron(np.eye(p_t), Ck)
-    A_s, B_s = zoh(A_c, B_c, model.h)
+    Bk = np.zeros((k, 1))
+    if discretisation == "direct":
+        zl = np.exp(poles * model.h)
+        Ak = np.diag(zl) + np.diag(1.0 - zl[:-1], 1)
+        Bk[-1, 0] = 1.0 - zl[-1]
+        A_s, B_s = np.kron(np.eye(p_t), Ak), np.kron(np.eye(p_t), Bk)
+    else:
+        Ak = np.diag(poles) - np.diag(poles[:-1], 1)
+        Bk[-1, 0] = -poles[-1]
+        A_s, B_s = zoh(np.kron(np.eye(p_t), Ak), np.kron(np.eye(p_t), Bk), model.h)
     return ReferenceModel(A_s=A_s, B_s=B_s, C_s=C_s, h=float(model.h), kind="decoupled",
-                          poles_cont=poles)
+                          poles_cont=poles, discretisation=discretisation)
 
 
-def plant_reference(model: ReducedModel) -> ReferenceModel:
-    """The ``"plant"`` reference model: ``A_r* = A_r``, ``B_r* = B_r``, ``C_t* = C_t``."""
+def plant_reference(model: ReducedModel, kind: str = "plant") -> ReferenceModel:
+    """The design model as reference model: ``A_r* = A_r``, ``B_r* = B_r``, ``C_t* = C_t``.
+
+    ``kind`` is ``"plant"`` (the paper's law around it) or ``"model-following"`` (module
+    docstring).
+    """
+    if kind not in ("plant", "model-following"):
+        raise InputError(f"plant_reference builds 'plant' or 'model-following', not {kind!r}")
     return ReferenceModel(A_s=np.array(model.A, float), B_s=np.array(model.B, float),
-                          C_s=np.array(model.C_t, float), h=float(model.h), kind="plant")
+                          C_s=np.array(model.C_t, float), h=float(model.h), kind=kind)
 
 
-def reference_model(model: ReducedModel, kind: str = "decoupled", **kwargs) -> ReferenceModel:
-    """Build the reference model (9) of the given kind (``"decoupled"`` or ``"plant"``)."""
+def reference_model(model: ReducedModel, kind: str = KINDS[0], **kwargs) -> ReferenceModel:
+    """Build the reference model (9) of the given kind (one of :data:`KINDS`)."""
     if kind == "decoupled":
         return decoupled_reference(model, **kwargs)
-    if kind == "plant":
+    if kind in ("plant", "model-following"):
         if kwargs:
-            raise InputError(f"the plant reference model takes no options, got {sorted(kwargs)}")
-        return plant_reference(model)
-    raise InputError(f"unknown reference model kind {kind!r}; use 'decoupled' or 'plant'")
+            raise InputError(f"the {kind} reference model takes no options, got {sorted(kwargs)}")
+        return plant_reference(model, kind)
+    raise InputError(f"unknown reference model kind {kind!r}; use one of {KINDS}")

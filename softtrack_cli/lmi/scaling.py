@@ -139,10 +139,11 @@ class PhysicalController:
     L_i : (m, p_t) float
         ``L'_i S_t⁻¹``.
     K_c : (m, 2r + p_t) float
-        ``[L, L + L*, L_i]``.
-    feedforward : (m, p_t) float or None
+        ``[L, L + L*, L_i]`` (``[L, 0, L_i]`` for the model-following law).
+    feedforward : (m, m_s) float or None
     spectral_radius : float
-        ``ρ(A_c − B̄K_c)`` of (21) built from the physical matrices.
+        ``ρ(A_c − B̄K_c)`` of (21) built from the physical matrices (of the error loop
+        ``(e_t, x_i)`` for the model-following law).
     scaling : OutputScaling
     """
 
@@ -157,23 +158,31 @@ class PhysicalController:
     scaling: OutputScaling
 
 
-def design_controller_physical(model: ReducedModel, *, reference: str = "decoupled", pole_choice: str = "slowest",
-                               pole_factor: float = 1.5, **options) -> PhysicalController:
+def design_controller_physical(model: ReducedModel, *, reference: str = "model-following",
+                               pole_choice: str = "slowest", pole_factor: float = 1.5,
+                               chain: str = "direct", **options) -> PhysicalController:
     """:func:`~softtrack_cli.lmi.controller.design_controller` on DC-gain-scaled tracked
-    outputs, with the reference model and the gains mapped back (module docstring)."""
+    outputs, with the reference model and the gains mapped back (module docstring).
+
+    ``reference`` is one of :data:`~softtrack_cli.lmi.reference.KINDS`; ``chain`` the
+    discretisation of the decoupled chains. For ``"model-following"`` the reported spectral
+    radius is that of the error loop ``(e_t, x_i)`` (the reference generator ``A_r`` is outside
+    the feedback loop, method.md §6b); otherwise that of (21).
+    """
     from .controller import design_controller
     from .reference import decoupled_reference, reference_model
 
     scaling = output_scaling(model)
     scaled = scaled_model(model, scaling)
     if reference == "decoupled":
-        ref_s = decoupled_reference(scaled, pole_choice=pole_choice, factor=pole_factor)
+        ref_s = decoupled_reference(scaled, pole_choice=pole_choice, factor=pole_factor,
+                                    discretisation=chain)
     else:
-        ref_s = reference_model(scaled, "plant")
+        ref_s = reference_model(scaled, reference)
     design = design_controller(scaled, ref_s, **options)
     S_t = scaling.tracked
     L_i = design.L_i / S_t[None, :]
-    if ref_s.kind == "plant":
+    if ref_s.kind in ("plant", "model-following"):
         ref = replace(ref_s, C_s=ref_s.C_s * S_t[:, None])
         ff = design.feedforward
     else:
@@ -182,11 +191,16 @@ def design_controller_physical(model: ReducedModel, *, reference: str = "decoupl
     K_c = np.hstack([design.L, design.L + design.L_star, L_i])
     A_r, B_r, C_t = model.A, model.B, model.C_t
     r, p_t = A_r.shape[0], C_t.shape[0]
-    A_c = np.block([
-        [A_r, A_r - ref.A_s, np.zeros((r, p_t))],
-        [np.zeros((r, r)), ref.A_s, np.zeros((r, p_t))],
-        [C_t, C_t - ref.C_s, np.eye(p_t)],
-    ])
-    B_bar = np.vstack([B_r, np.zeros((r + p_t, B_r.shape[1]))])
-    rho = float(np.max(np.abs(np.linalg.eigvals(A_c - B_bar @ K_c))))
+    if ref.follows_model:
+        A_e = np.block([[A_r, np.zeros((r, p_t))], [C_t, np.eye(p_t)]])
+        B_e = np.vstack([B_r, np.zeros((p_t, B_r.shape[1]))])
+        rho = float(np.max(np.abs(np.linalg.eigvals(A_e - B_e @ np.hstack([design.L, L_i])))))
+    else:
+        A_c = np.block([
+            [A_r, A_r - ref.A_s, np.zeros((r, p_t))],
+            [np.zeros((r, r)), ref.A_s, np.zeros((r, p_t))],
+            [C_t, C_t - ref.C_s, np.eye(p_t)],
+        ])
+        B_bar = np.vstack([B_r, np.zeros((r + p_t, B_r.shape[1]))])
+        rho = float(np.max(np.abs(np.linalg.eigvals(A_c - B_bar @ K_c))))
     return PhysicalController(design, ref, design.L, design.L_star, L_i, K_c, ff, rho, scaling)

@@ -6,24 +6,31 @@ output ``y*_k`` (samples ``t_k = k h``), per axis:
 - ``rms_error``: ``sqrt(mean_k (y_k − w_k)²)`` over the whole run;
 - ``rms_error_reference``: the same against ``y*_k`` (the paper's red curves: how well the
   plant follows the reference model, whose lag is wanted);
-- constant segments of ``w`` (a step at the segment start): for each segment of at least
-  :data:`STEADY_WINDOW` s,
+- constant segments of ``w``: for each segment of at least :data:`STEADY_WINDOW` s, the move
+  into it starts where the previous constant stretch of ``w`` ends (at the segment start for a
+  step; where a minimum-jerk move leaves the previous target), ``Δ`` is the change of ``w``
+  over the move, and
 
   - ``steady_state_error``: ``|mean (y − w)|`` over the last ``steady_window`` s of the
     segment, the largest over segments (for a run without such segments, e.g. a sinusoid,
     the RMS error over the run's last ``steady_window`` s);
-  - ``settling_time``: the time from the step until ``|y − w|`` stays within
-    ``band · |Δ|`` for the rest of the segment, ``|Δ|`` the largest step over the axes of
-    that segment (the 2 % band of the move; an axis that does not move must stay within
-    2 % of the move of the others), the largest over segments;
-  - ``overshoot``: ``max (y − w) sign(Δ_axis) / |Δ_axis|`` after the step (≥ 0), for the
-    axes that move (``|Δ_axis| > MOVING_AXIS_RTOL |Δ|``), the largest over segments;
+  - ``settling_time``: the time from the move's start until ``|y − w|`` (``w`` the
+    segment's target) stays within ``band · |Δ|`` for the rest of the segment, ``|Δ|`` the
+    largest change over the axes (the 2 % band of the move; an axis that does not move must
+    stay within 2 % of the move of the others), the largest over segments;
+  - ``overshoot``: ``max (y − w) sign(Δ_axis) / |Δ_axis|`` from the move's start (≥ 0), for
+    the axes that move (``|Δ_axis| > MOVING_AXIS_RTOL |Δ|``), the largest over segments;
 
 - per cable: the fraction of the samples at a tension limit;
 - the manifold: ``max_k ‖x_r,k‖²`` against a given radius² (the certified invariant manifold
   (41), in the reduced model's coordinates);
 - a push: the largest tip deviation ``‖y_tip − w_tip‖`` from the push start, and the
-  recovery time from the release until ``‖y_tip − w_tip‖`` stays below the tolerance.
+  recovery time from the release until ``‖y_tip − w_tip‖`` stays below the tolerance;
+- the tip as a whole, from a given sample on (the trajectory proper, after its lead-in):
+  ``tip_rms_error = sqrt(mean_k ‖y_tip,k − w_tip,k‖²)`` against the wanted trajectory, and the
+  same for the reference model's output against the wanted one (``reference_rms_error``, the
+  lag of the reference) and for the tip against the reference output (``tip_rms_error_
+  reference``: how far the loop trails its own reference).
 """
 
 from __future__ import annotations
@@ -95,6 +102,10 @@ class ScenarioMetrics:
     push : PushMetrics or None
     finite : bool
         Every output finite (a diverged run has inf/nan).
+    tip_rms_error, reference_rms_error, tip_rms_error_reference : float or None, m
+        From the judged start on (module docstring); None without tip rows.
+    judged_from : float, s
+        Where those RMS errors start.
     """
 
     axes: tuple[AxisMetrics, ...]
@@ -105,6 +116,10 @@ class ScenarioMetrics:
     within_manifold: bool | None
     push: PushMetrics | None
     finite: bool
+    tip_rms_error: float | None = None
+    reference_rms_error: float | None = None
+    tip_rms_error_reference: float | None = None
+    judged_from: float = 0.0
 
     def axis(self, name: str) -> AxisMetrics:
         """The metrics of one output by name."""
@@ -175,6 +190,7 @@ def scenario_metrics(
     steady_window: float = STEADY_WINDOW,
     recovery_tolerance: float | None = None,
     tip_marker: str = "tip",
+    judged_from: int = 0,
 ) -> ScenarioMetrics:
     """Compute the metrics of one run (module docstring).
 
@@ -193,6 +209,8 @@ def scenario_metrics(
     steady_window : float, s
     recovery_tolerance : float or None, m
     tip_marker : str
+    judged_from : int
+        First sample of the tip RMS errors (the trajectory after its lead-in).
 
     Returns
     -------
@@ -207,23 +225,39 @@ def scenario_metrics(
     h = result.h
     E = Y - W
     n_win = max(1, int(round(steady_window / h)))
-    segments = [(a, b) for a, b in constant_segments(W) if b - a >= n_win]
+    all_segments = constant_segments(W)
+    # each long constant segment, with the start of the move into it: the end of the
+    # previous constant stretch (the segment's own start for a step)
+    segments = []
+    for i, (a, b) in enumerate(all_segments):
+        if b - a < n_win:
+            continue
+        a0 = a                              # a step: the move is the jump into sample a
+        if i > 0 and all_segments[i - 1][1] - all_segments[i - 1][0] == 1:
+            j = i - 1
+            while j > 0 and all_segments[j][1] - all_segments[j][0] == 1:
+                j -= 1                      # single samples: a move's changing stretch
+            # the move leaves the previous target at the last sample that holds it
+            a0 = max(all_segments[j][1] - 1, 0) if all_segments[j][1] - all_segments[j][0] > 1 \
+                else all_segments[j][0]
+        segments.append((a0, a, b))
     axes = []
     for j, name in enumerate(names):
         rms = float(np.sqrt(np.mean(E[:, j] ** 2)))
         rms_ref = None if result.y_ref is None else float(np.sqrt(np.mean((Y[:, j] - result.y_ref[:, j]) ** 2)))
         sse, ts, ov = [], [], []
-        for a, b in segments:
+        for a0, a, b in segments:
             sse.append(abs(float(np.mean(E[b - n_win:b, j]))))
-            before = W[a - 1] if a > 0 else np.zeros_like(W[a])
+            before = (W[a0 - 1] if a0 > 0 else np.zeros_like(W[a])) if a0 == a else W[a0]
             step = W[a] - before
             big = float(np.max(np.abs(step)))
             if big <= SEGMENT_TOL:
                 continue
-            t_j = settling_time(E[a:b, j], band * big, h)
+            Ef = Y[a0:b, j] - W[a, j]          # against the segment's target, from the move start
+            t_j = settling_time(Ef, band * big, h)
             ts.append(np.inf if t_j is None else t_j)
             if abs(step[j]) > MOVING_AXIS_RTOL * big:
-                ov.append(max(0.0, float(np.max(E[a:b, j] * np.sign(step[j]))) / abs(step[j])))
+                ov.append(max(0.0, float(np.max(Ef * np.sign(step[j]))) / abs(step[j])))
         if sse:
             steady = max(sse)
         else:
@@ -232,6 +266,16 @@ def scenario_metrics(
         axes.append(AxisMetrics(name=name, rms_error=rms, rms_error_reference=rms_ref,
                                 max_error=float(np.max(np.abs(E[:, j]))), steady_state_error=steady,
                                 settling_time=settle, overshoot=max(ov) if ov else None))
+    tip_rows = [i for i, n in enumerate(names) if n.startswith(f"{tip_marker}.")]
+    k0 = int(max(0, min(judged_from, W.shape[0] - 1)))
+    tip_rms = ref_rms = tip_ref_rms = None
+    if tip_rows:
+        def _rms(D):
+            return float(np.sqrt(np.mean(np.sum(D[k0:, tip_rows] ** 2, axis=1))))
+        tip_rms = _rms(E)
+        if result.y_ref is not None:
+            ref_rms = _rms(result.y_ref - W)
+            tip_ref_rms = _rms(Y - result.y_ref)
     sat = tuple(float(x) for x in np.mean(result.saturation != 0, axis=0))
     max_xr = None if result.x_r is None else float(np.max(np.sum(result.x_r ** 2, axis=1)))
     within = None
@@ -249,4 +293,6 @@ def scenario_metrics(
                            max_abs_u=float(np.max(np.abs(result.u))) if result.u.size else 0.0,
                            max_reduced_state_sq=max_xr, manifold_radius_sq=manifold_radius_sq,
                            within_manifold=within, push=pm,
-                           finite=bool(np.all(np.isfinite(Y))))
+                           finite=bool(np.all(np.isfinite(Y))), tip_rms_error=tip_rms,
+                           reference_rms_error=ref_rms, tip_rms_error_reference=tip_ref_rms,
+                           judged_from=k0 * h)

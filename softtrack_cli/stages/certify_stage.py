@@ -22,33 +22,25 @@ from ..config import PipelineConfig
 from . import Stage, StageContext, StageOutput, register
 
 
+def _trajectory_files(config: PipelineConfig, base_dir: Path) -> list[Path]:
+    from .scenario_setup import trajectory_files
+
+    return trajectory_files(config, base_dir)
+
+
 def _upstream(config: PipelineConfig) -> tuple[str, ...]:
     return ("assemble", "reduce", "bound", "synth-observer", "synth-controller")
-
-
-def reference_bound(config: PipelineConfig, tracked_names: list[str]) -> float:
-    """s̄: the largest ‖s*‖ of the simulate section's references (tracked-output units).
-
-    For the decoupled reference model s* is the wanted tracked output itself: tip targets
-    (m) for the tip rows, 0 for the others.
-    """
-    sim = config.simulate
-    candidates = [0.0]
-    if sim.point_to_point is not None:
-        candidates += [float(np.linalg.norm(t)) for t in sim.point_to_point.targets]
-    if sim.push is not None:
-        candidates.append(float(np.linalg.norm(sim.push.target)))
-    if sim.sinusoid is not None:
-        candidates.append(float(sim.sinusoid.amplitude))
-    return max(candidates)
 
 
 def compute(ctx: StageContext) -> StageOutput:
     from ..lmi.certificate import certify_iss, verdict
     from ..lmi.fullorder import full_order_spectral_radius
     from ..model.descriptor import DescriptorModel, DiscreteSystem
+    from ..simulate.closed_loop import ActuatorLimits
     from ..simulate.plant import AccuratePlant
+    from ..simulate.scenarios import static_gain
     from .assemble_stage import mechanical_from_artifact
+    from .scenario_setup import reference_coverage, shaped_scenarios
     from .synth_stages import loop_from_artifacts
 
     cfg, plant_cfg = ctx.config.certify, ctx.config.plant
@@ -59,13 +51,24 @@ def compute(ctx: StageContext) -> StageOutput:
     c = float(bound.read("workspace_level"))
     eta_plant = str(bound.read("plant"))
     uncertainty = str(ctx.inputs["synth-controller"].read("uncertainty"))
-    s_bar = cfg.s_bar if cfg.s_bar is not None else reference_bound(ctx.config, list(mech.tracked_names))
+    limits = ActuatorLimits.from_mechanical(mech)
+    # what the certificate covers: the shaped references of the config's scenarios
+    coverage = reference_coverage(shaped_scenarios(ctx.config, ctx.base_dir, mech, design, limits,
+                                                   static_gain(mech)))
+    s_bar = cfg.s_bar if cfg.s_bar is not None else coverage["s_bar"]
+    x_star = None
+    if design.follows_model:
+        x_star = coverage["x_star_bound"]
+        if cfg.s_bar is not None:     # any reference with ‖s*‖ ≤ s̄: ‖x_r*‖ ≤ s̄ Σ_j ‖A_r^j B_r‖
+            from ..lmi.certificate import reference_state_gain
+
+            x_star = float(cfg.s_bar) * reference_state_gain(design)
     with ctx.reporter.progress("certify") as progress:
         progress("ISS certificate (35)", 0.05)
         iss = certify_iss(
             design, eta, s_bar, workspace_level=c, alpha=cfg.alpha, alpha_tol=cfg.alpha_tol,
             normalisation=cfg.normalisation, variant=cfg.variant, uncertainty=uncertainty,
-            solver=cfg.solver, margin=cfg.margin, with_l1=cfg.with_l1,
+            solver=cfg.solver, margin=cfg.margin, with_l1=cfg.with_l1, reference_state_bound=x_star,
         )
         progress("full-order loop, design model", 0.5)
         design_plant = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
@@ -102,7 +105,17 @@ def compute(ctx: StageContext) -> StageOutput:
             "checks": {"lmi35": check(ver.lmi if ver else None), "normalisation": check((ver.tight if iss.normalisation == "tight" else ver.paper) if ver else None),
                        "lmi35_dual": check(ver.dual_lmi if ver else None)},
             "l1_radius_sq_from_rest": None if iss.l1 is None else float(iss.l1.radius_sq),
-            "covers": "(35): any initial state, every ‖ε‖ ≤ η and ‖s*‖ ≤ s̄; ℓ1 bound: a start at rest only",
+            "covers": ("(35) on the error loop (e_t, x_i, e_o): any initial error, every ‖ε‖ ≤ η; the manifold "
+                       "adds ‖x_r*‖ ≤ X̄* of the references covered; ℓ1 bound: a start at rest only"
+                       if design.follows_model else
+                       "(35): any initial state, every ‖ε‖ ≤ η and ‖s*‖ ≤ s̄; ℓ1 bound: a start at rest only"),
+            "reference": {"law": design.reference_kind, "s_bar": float(s_bar),
+                          "s_bar_set_by": coverage["s_bar_set_by"] if cfg.s_bar is None else "certify.s_bar",
+                          "x_star_bound": None if x_star is None else float(x_star),
+                          "x_star_set_by": (coverage["x_star_set_by"] if cfg.s_bar is None else "certify.s_bar")
+                          if x_star is not None else None,
+                          "error_radius_sq": iss.info.get("error_radius_sq"),
+                          "covered": coverage["covered"], "not_covered": coverage["not_covered"]},
         },
         "full_order": {
             name: {"spectral_radius": float(sc.spectral_radius), "plant_share": float(sc.plant_share),
@@ -149,6 +162,19 @@ def compute(ctx: StageContext) -> StageOutput:
         )
         reporter.info(f"certify: (35) {'proved' if iss.proved else 'NOT proved'} by {record['iss']['proof']}; "
                       f"normalisation {iss.normalisation}; {iss.reason}")
+        ref = record["iss"]["reference"]
+        if design.follows_model:
+            err = (ref["error_radius_sq"] or {}).get(iss.normalisation)
+            reporter.info(
+                f"certify: model-following loop: ‖e_t‖² ≤ {err:.4g} from (35) on the error loop; "
+                f"‖x_r*‖ ≤ {ref['x_star_bound']:.4g} (set by {ref['x_star_set_by']}), so "
+                f"‖x_r‖² ≤ {iss.radius_sq:.4g}; s̄ = {ref['s_bar']:.4g} N (set by {ref['s_bar_set_by']})"
+                if err is not None else "certify: model-following loop: (35) not proved")
+        else:
+            reporter.info(f"certify: s̄ = {ref['s_bar']:.4g} (set by {ref['s_bar_set_by']})")
+        if ref["not_covered"]:
+            reporter.info(f"certify: not covered (they leave the tension limits by design): "
+                          f"{', '.join(ref['not_covered'])}")
         reporter.table(
             "full-order closed loop",
             ["plant", "states", "spectral radius", "plant share of the eigenvector"],
@@ -198,7 +224,7 @@ register(
         help="ISS certificate (35) with its manifold, proved again, and the full-order loop's spectral radius on the robot.",
         sections=lambda config: ("plant", "certify", "simulate"),
         upstream=_upstream,
-        input_files=lambda config, base: [],
+        input_files=lambda config, base: _trajectory_files(config, base),
         compute=compute,
         outcome=outcome,
     )

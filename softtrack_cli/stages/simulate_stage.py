@@ -16,6 +16,12 @@ from ..config import PipelineConfig
 from . import Stage, StageContext, StageOutput, config_error, register
 
 
+def _trajectory_files(config: PipelineConfig, base_dir: Path) -> list[Path]:
+    from .scenario_setup import trajectory_files
+
+    return trajectory_files(config, base_dir)
+
+
 def _upstream(config: PipelineConfig) -> tuple[str, ...]:
     base = ("assemble", "reduce", "synth-observer", "synth-controller")
     return base + (("bound",) if _continues_bound(config) else ())
@@ -28,29 +34,6 @@ def _continues_bound(config: PipelineConfig) -> bool:
     return sim.fast and sim.plant == "accurate" and config.bound.plant == "accurate"
 
 
-def _scenarios(cfg, names, h, G, limits):
-    """The scenario list of the config (tracked-output space, m)."""
-    from ..simulate.scenarios import beyond_workspace, point_to_point, push_on_target, sinusoid
-
-    out = []
-    if cfg.point_to_point is not None:
-        p = cfg.point_to_point
-        out.append(point_to_point(names, np.asarray(p.targets, dtype=float), h, hold=p.hold, lead=p.lead))
-    if cfg.push is not None:
-        p = cfg.push
-        out.append(push_on_target(names, np.asarray(p.target, dtype=float), np.asarray(p.force, dtype=float), h,
-                                  settle=p.settle, duration=p.duration, after=p.after))
-    if cfg.sinusoid is not None:
-        p = cfg.sinusoid
-        if p.frequency >= 0.5 / h:
-            raise config_error("simulate -> sinusoid -> frequency", f"must be below the Nyquist frequency {0.5 / h:g} Hz")
-        out.append(sinusoid(names, p.amplitude, p.frequency, h, duration=p.duration, axis=p.axis))
-    if cfg.beyond_workspace is not None:
-        p = cfg.beyond_workspace
-        out.append(beyond_workspace(names, G, limits, np.asarray(p.direction, dtype=float), h, factor=p.factor, hold=p.hold))
-    return out
-
-
 def compute(ctx: StageContext) -> StageOutput:
     from ..errors import InputError
     from ..simulate.closed_loop import ActuatorLimits, FullOrderPlant, ImpulseResponsePlant, force_directions, point_load
@@ -60,11 +43,17 @@ def compute(ctx: StageContext) -> StageOutput:
     from .bound_stage import impulse_from_artifact
     from .synth_stages import loop_from_artifacts
 
+    from .scenario_setup import shaped_scenarios
+
     cfg, plant_cfg = ctx.config.simulate, ctx.config.plant
     mech, h, scheme = mechanical_from_artifact(ctx.inputs["assemble"])
     design = loop_from_artifacts(ctx.inputs["reduce"], ctx.inputs["synth-observer"], ctx.inputs["synth-controller"])
     if cfg.feedforward and design.feedforward is None:
         raise config_error("simulate -> feedforward", "the controller was designed without feedforward (controller.feedforward: false)")
+    if cfg.feedforward is False and design.follows_model:
+        raise config_error("simulate -> feedforward", "the model-following law needs its feedforward s* "
+                           "(it is what makes the tip follow the trajectory); leave feedforward unset")
+    feedforward = design.feedforward is not None if cfg.feedforward is None else bool(cfg.feedforward)
     names = list(mech.tracked_names)
     try:
         load = point_load(mech, marker=cfg.marker)
@@ -74,12 +63,11 @@ def compute(ctx: StageContext) -> StageOutput:
     with ctx.reporter.progress("simulate") as progress:
         progress("building the plant", 0.02)
         G = static_gain(mech)
-        try:
-            scenarios = _scenarios(cfg, names, h, G, limits)
-        except (InputError, ValueError) as exc:
-            raise config_error("simulate", str(exc)) from None
+        shaped = shaped_scenarios(ctx.config, ctx.base_dir, mech, design, limits, G)
+        scenarios = [item.scenario for item in shaped]
         if not scenarios:
-            raise config_error("simulate", "no scenario: give at least one of point_to_point, push, sinusoid, beyond_workspace")
+            raise config_error("simulate", "no scenario: give at least one of point_to_point, push, sinusoid, "
+                               "beyond_workspace, trajectories")
         # load columns only along the directions the scenarios push (one push: one column)
         basis = force_directions([sc.push.force for sc in scenarios if sc.push is not None])
         if cfg.plant == "accurate":
@@ -104,17 +92,25 @@ def compute(ctx: StageContext) -> StageOutput:
         results: dict[str, Any] = {}
         metrics: dict[str, Any] = {}
         series: dict[str, Any] = {}
-        for i, sc in enumerate(scenarios):
+        for i, item in enumerate(shaped):
+            sc = item.scenario
             progress(sc.name, 0.3 + 0.6 * i / len(scenarios))
-            res = run_scenario(sc, design, plant, limits, feedforward=cfg.feedforward, anti_windup=cfg.anti_windup,
-                               back_calculation_gain=cfg.back_calculation_gain,
+            res = run_scenario(sc, design, plant, limits, s_star=item.s_star, feedforward=feedforward,
+                               anti_windup=cfg.anti_windup, back_calculation_gain=cfg.back_calculation_gain,
                                noise_std=cfg.noise_std if cfg.noise_std > 0 else None, seed=cfg.seed)
-            m = scenario_metrics(res, sc.wanted, names, push=sc.push, manifold_radius_sq=cfg.manifold_radius_sq)
-            entry = {"closed_loop": m.to_dict()}
+            m = scenario_metrics(res, sc.wanted, names, push=sc.push, manifold_radius_sq=cfg.manifold_radius_sq,
+                                 judged_from=sc.start)
+            entry = {"closed_loop": m.to_dict(), "amplitude": sc.amplitude, "kind": sc.kind,
+                     "shaping": None if item.shaped is None else {
+                         "method": item.shaped.method, "exact": bool(item.shaped.exact),
+                         "preview_samples": int(item.shaped.preview), "residual": float(item.shaped.residual),
+                         "s_max": float(item.shaped.s_max),
+                         "s_bound": None if item.shaped.bound is None else float(item.shaped.bound)},
+                     "warning": item.warning, "info": sc.info}
             series[sc.name] = {"closed_loop": _signals(res, sc.wanted)}
             if cfg.open_loop_baseline:
                 base = run_baseline(sc, plant, limits, G)
-                mb = scenario_metrics(base, sc.wanted, names, push=sc.push)
+                mb = scenario_metrics(base, sc.wanted, names, push=sc.push, judged_from=sc.start)
                 entry["open_loop"] = mb.to_dict()
                 series[sc.name]["open_loop"] = _signals(base, sc.wanted)
                 results[sc.name] = (res, base, sc)
@@ -139,9 +135,12 @@ def compute(ctx: StageContext) -> StageOutput:
     def summary(reporter) -> None:
         reporter.info(
             f"simulate: {len(scenarios)} scenario(s) on the {'accurate plant' if cfg.plant == 'accurate' else 'backward-Euler plant'} "
-            f"(full order, {2 * mech.n} states), tension limits on, feedforward {'on' if cfg.feedforward else 'off'}, "
-            f"anti-windup {cfg.anti_windup}"
+            f"(full order, {2 * mech.n} states), tension limits on, {design.reference_kind} reference, "
+            f"feedforward {'on' if feedforward else 'off'}, anti-windup {cfg.anti_windup}"
         )
+        for item in shaped:
+            if item.warning:
+                reporter.warn(f"simulate: {item.warning} (allowed: it runs saturated, and the certificate does not cover it)")
         if cfg.fast:
             cut = (f"output error ≤ {plant.tail:.1e} per unit input" if plant.tail > 0
                    else "the scenarios' length: no truncation error")
@@ -160,6 +159,18 @@ def compute(ctx: StageContext) -> StageOutput:
                 rows.append([name, axis, _mm(ax["rms_error"]), _mm(ax["steady_state_error"]),
                              _s(ax["settling_time"]), _pct(ax["overshoot"]), _mm(ol_axes.get(axis, {}).get("rms_error"))])
         reporter.table("closed loop on the full-order plant", ["scenario", "axis", "RMS (mm)", "steady (mm)", "settling (s)", "overshoot", "open-loop RMS (mm)"], rows)
+        track = []
+        for name, entry in metrics.items():
+            cl = entry["closed_loop"]
+            amp = entry.get("amplitude")
+            if cl.get("tip_rms_error") is None:
+                continue
+            pct = (lambda v: "—" if v is None or not amp else f"{100 * v / amp:.3g} %")
+            track.append([name, _mm(amp), _mm(cl["tip_rms_error"]), pct(cl["tip_rms_error"]),
+                          _mm(cl.get("reference_rms_error")), _mm(cl.get("tip_rms_error_reference"))])
+        reporter.table("the tip on the wanted trajectory (RMS from the trajectory's start)",
+                       ["scenario", "size (mm)", "tip − wanted (mm)", "of the size", "reference − wanted (mm)",
+                        "tip − reference (mm)"], track)
         for name, entry in metrics.items():
             push = entry["closed_loop"].get("push")
             if push:
@@ -221,7 +232,7 @@ register(
         help="The designed controller on the full-order robot: scenarios, metrics.yaml and plots.",
         sections=lambda config: ("plant", "simulate"),
         upstream=_upstream,
-        input_files=lambda config, base: [],
+        input_files=lambda config, base: _trajectory_files(config, base),
         compute=compute,
     )
 )

@@ -125,6 +125,7 @@ def compute_controller(ctx: StageContext) -> StageOutput:
         result = design_controller_physical(
             reduced,
             reference=cfg.reference,
+            chain=cfg.chain,
             pole_choice=cfg.pole_choice,
             pole_factor=cfg.reference_pole_factor,
             alpha_c=cfg.decay_rate,
@@ -161,7 +162,9 @@ def compute_controller(ctx: StageContext) -> StageOutput:
     def write_gains() -> Path:
         path = ctx.out_dir / "gains.yaml"
         gains = {
-            "_about": "softtrack gains; JSON syntax (valid YAML). u = -L_star x_ref - L xhat - dhat - L_i x_i",
+            "_about": "softtrack gains; JSON syntax (valid YAML). u = -L_star x_ref - L xhat - dhat - L_i x_i"
+                      + (" + s_star (model-following: L_star = -L, the feedforward s_star shaped from the "
+                         "wanted trajectory, docs/method.md §6b)" if reference.follows_model else ""),
             "tool_version": __version__,
             "reduced_order": int(reduced.r),
             "h": float(reduced.h),
@@ -212,6 +215,7 @@ def loop_from_artifacts(reduce_art, observer_art, controller_art) -> LoopDesign:
         L=controller_art.read("L"), L_star=controller_art.read("L_star"), L_i=controller_art.read("L_i"),
         feedforward=ff if np.size(ff) else None,
         alpha_o=float(observer_art.read("alpha_o")), alpha_c=float(controller_art.read("alpha_c")),
+        reference_kind=str(controller_art.read("reference/kind")),
     )
 
 
