@@ -466,8 +466,9 @@ class ControllerSection(_Section):
         description="model-following (the design model driven by the shaped feedforward, feedback on x̂ − x*), "
         "decoupled lags per tracked output (the paper's), or the plant with the paper's law",
     )
-    chain: Literal["direct", "zoh"] = Field(
-        "direct", description="decoupled: chains defined directly in discrete time (exactly invertible) or the toolbox's zero-order hold"
+    chain: Literal["zoh", "direct"] = Field(
+        "zoh", description="decoupled: the toolbox's zero-order hold of the lag chains, or chains defined directly in discrete "
+        "time (no finite zeros: exactly invertible, for simulate.shaping)"
     )
     pole_choice: Literal["slowest", "fastest"] = Field("slowest", description="decoupled: which reduced poles set the lags")
     reference_pole_factor: PositiveFloat = Field(1.5, description="decoupled: lag poles at this × the reduced poles' real parts")
@@ -699,7 +700,8 @@ class ShapingSpec(_Section):
     """Exact reference shaping (method.md §6b; lmi/shaping.py)."""
 
     enabled: bool = Field(
-        True, description="shape s* so that the reference model's output is the wanted trajectory (the model-following law is always shaped)"
+        False, description="decoupled reference: shape s* so that its output is the wanted trajectory (needs controller.chain: "
+        "direct); off, s* is the wanted output (the paper's). The model-following law is always shaped"
     )
     tension_margin: float = Field(
         0.01, ge=0, description="kept inside the tension limits for the feedback, N"

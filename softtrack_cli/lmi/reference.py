@@ -11,11 +11,11 @@ model. Three kinds:
 - ``"decoupled"`` (the authors' toolbox, ``buildReferenceModel.m``): one chain of ``k = r/p_t``
   first-order lags per tracked output, the outputs decoupled, unit DC gain. Its input ``s*`` is
   an output-space reference. Each chain is defined directly in discrete time,
-  ``Π_l (1 − z_l)/(z − z_l)`` with ``z_l = e^{p_l h}`` (``discretisation="direct"``, default): no
+  ``Π_l (1 − z_l)/(z − z_l)`` with ``z_l = e^{p_l h}`` (``discretisation="direct"``): no
   finite zeros, so the reference input that reproduces a trajectory exactly is bounded and
-  needs ``k`` samples of preview. ``discretisation="zoh"`` is the toolbox's zero-order hold of
-  the continuous chain, whose sampling zeros lie outside the unit circle (about −9.9 for
-  ``k = 4``): its exact inverse diverges.
+  needs ``k`` samples of preview. ``discretisation="zoh"`` (the default, the toolbox's) is the
+  zero-order hold of the continuous chain, whose sampling zeros lie outside the unit circle
+  (about −9.9 for ``k = 4``): its exact inverse diverges.
 - ``"plant"``: ``A_r* = A_r``, ``B_r* = B_r``, ``C_t* = C_t``, with the paper's law (``L*``
   free, no feedforward); ``s*`` is an actuator-space reference.
 
@@ -62,8 +62,9 @@ POLE_FACTOR = 1.5
 DISTINCT_RTOL = 1e-9
 #: Reference model kinds (module docstring); the first is the default.
 KINDS = ("model-following", "decoupled", "plant")
-#: Discretisations of the decoupled chains (module docstring); the first is the default.
-CHAIN_DISCRETISATIONS = ("direct", "zoh")
+#: Discretisations of the decoupled chains (module docstring); the first is the default (the
+#: toolbox's, so that the paper's law is reproduced as it was).
+CHAIN_DISCRETISATIONS = ("zoh", "direct")
 
 
 @dataclass(frozen=True)

@@ -160,7 +160,7 @@ class PhysicalController:
 
 def design_controller_physical(model: ReducedModel, *, reference: str = "model-following",
                                pole_choice: str = "slowest", pole_factor: float = 1.5,
-                               chain: str = "direct", **options) -> PhysicalController:
+                               chain: str = "zoh", **options) -> PhysicalController:
     """:func:`~softtrack_cli.lmi.controller.design_controller` on DC-gain-scaled tracked
     outputs, with the reference model and the gains mapped back (module docstring).
 

@@ -483,7 +483,7 @@ def shape_reference(design: LoopDesign, wanted: np.ndarray, limits: ActuatorLimi
 
 
 def reference_input(design: LoopDesign, wanted: np.ndarray, limits: ActuatorLimits,
-                    kind: str | None = None, *, shaping: bool = True,
+                    kind: str | None = None, *, shaping: bool = False,
                     internal: Sequence[int] = (), margin: float = 0.0) -> np.ndarray:
     """The reference input ``s*_k`` of (9) for the wanted outputs ``y_w,k``, (T, m_s).
 
