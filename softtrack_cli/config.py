@@ -509,9 +509,35 @@ class ControllerSection(_Section):
 # --------------------------------------------------------------------------------------
 
 
+class OtherModel(_Section):
+    """Another model of the same robot that the design is checked on (a finer mesh, another
+    element, another material). Give ``overrides`` (merged into this config's ``mesh``,
+    ``material`` and ``assemble`` sections; the model is meshed and assembled into
+    ``<out>/models/<name>``), or ``config`` (another config file's robot), or ``artifact``
+    (an ``assemble`` artifact, model.h5). Its cables and outputs must have the design's names."""
+
+    name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_-]*$", description="the model's name in the verdict")
+    overrides: dict[str, Any] | None = Field(
+        None, description="sections mesh / material / assemble to change, e.g. {mesh: {trunk: {refinement: 2.0}}}"
+    )
+    config: Path | None = Field(None, description="a config file whose robot is the model; relative to this config")
+    artifact: Path | None = Field(None, description="an assemble artifact (model.h5); relative to this config")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> "OtherModel":
+        given = [k for k in ("overrides", "config", "artifact") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(f"give exactly one of 'overrides', 'config', 'artifact' (got {given or 'none'})")
+        if self.overrides is not None:
+            bad = sorted(set(self.overrides) - {"mesh", "material", "assemble"})
+            if bad:
+                raise ValueError(f"overrides may change mesh, material and assemble only, not {bad}")
+        return self
+
+
 class CertifySection(_Section):
     """Stage ``certify`` (method.md §7, §9): the ISS certificate (35), the manifold (41) and
-    the full-order spectral radii."""
+    the full-order spectral radii, on the model and on other models of the same robot."""
 
     alpha: float | None = Field(None, gt=0, lt=1, description="fix α of (35); default: searched over (0, 1 − ρ(G)²)")
     alpha_tol: float = Field(1e-3, gt=0, lt=1, description="α search tolerance, relative to 1 − ρ(G)²")
@@ -529,6 +555,14 @@ class CertifySection(_Section):
     with_l1: bool = Field(True, description="also report the ℓ1 impulse-response bound (a start at rest)")
     arpack_k: int = Field(6, ge=1, le=50, description="eigenvalues sought by ARPACK")
     arpack_tol: float = Field(1e-8, gt=0, lt=1e-2, description="ARPACK tolerance")
+    spectral_method: Literal["auto", "modal", "arpack"] = Field(
+        "auto",
+        description="the robot's closed loop: the exact zero-order-hold modal plant, every eigenvalue (model/modal_plant.py; "
+        "needs Rayleigh damping), or ARPACK on the generalised-α plant; auto: modal when the damping is Rayleigh",
+    )
+    other_models: list[OtherModel] = Field(
+        [], description="other models of the same robot the design must also hold on (verdict table)"
+    )
 
 
 # --------------------------------------------------------------------------------------

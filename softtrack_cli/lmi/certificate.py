@@ -1502,7 +1502,8 @@ class Verdict:
 
 
 def verdict(iss: ISSCertificate, design_model_radius: float | None,
-            accurate_radius: float | None, eta_on_accurate_plant: bool) -> Verdict:
+            accurate_radius: float | None, eta_on_accurate_plant: bool,
+            other_models: dict[str, float] | None = None) -> Verdict:
     """Combine the ISS certificate and the full-order spectral radii (issue 6).
 
     Parameters
@@ -1515,6 +1516,9 @@ def verdict(iss: ISSCertificate, design_model_radius: float | None,
         The same on the accurate sampled-data plant.
     eta_on_accurate_plant : bool
         Whether η was measured on the accurate plant (stage ``bound``).
+    other_models : dict name → spectral radius, optional
+        The same loop on other models of the robot (a refined mesh, another material): an
+        unstable one withdraws "certified for the robot".
 
     Returns
     -------
@@ -1537,6 +1541,10 @@ def verdict(iss: ISSCertificate, design_model_radius: float | None,
                     "method.md §8)")
     if not eta_on_accurate_plant:
         soft.append("η was not measured on the accurate plant")
+    for name, rho in (other_models or {}).items():
+        if not rho < 1.0:
+            soft.append(f"the loop is unstable on the other model {name!r} of the robot: spectral "
+                        f"radius {rho:.6f} ≥ 1 (the gains rely on what this model gets wrong)")
     if hard:  # every reason is reported, the robot's too
         return Verdict("none", False, tuple(hard) + tuple(soft))
     if soft:

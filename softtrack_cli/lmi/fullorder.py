@@ -234,7 +234,7 @@ class SpectralCheck:
 
     Attributes
     ----------
-    plant : {"design-model", "accurate"}
+    plant : {"design-model", "accurate", "modal"}
     spectral_radius : float
         ``max |λ|`` of the computed eigenvalues.
     eigenvalues : (k,) complex
@@ -341,6 +341,40 @@ def loop_spectral_radius(loop: FullOrderLoop, *, k: int = N_EIGENVALUES,
                          plant_share=w_p / tot, controller_share=w_c / tot, residual=res,
                          verified=res <= RESIDUAL_TOL, n_states=n_tot,
                          n_matvec=loop.n_matvec - m0, wall_time_s=time.perf_counter() - t0)
+
+
+def modal_loop_matrix(design: LoopDesign, plant) -> np.ndarray:
+    """The closed loop of a :class:`~softtrack_cli.model.modal_plant.ModalPlant` and the
+    controller as one dense matrix on ``(z, c)`` (module docstring's loop, with the modal
+    plant ``z⁺ = A z + B_u u``, ``y = C z``)::
+
+        [[A, B_u F], [B_k C, A_k]],   C = [C_m; C_t].
+    """
+    blocks = controller_blocks(design)
+    if plant.m != design.m or plant.p_m != design.C_o.shape[0] or plant.p_t != design.p_t:
+        raise InputError(f"the modal plant has {plant.m} cables, {plant.p_m} measured and {plant.p_t} "
+                         f"tracked rows; the design {design.m}, {design.C_o.shape[0]}, {design.p_t}")
+    Bu = plant.B[:, :plant.m]
+    C = np.vstack([plant.C_m, plant.C_t])
+    return np.block([[plant.A, Bu @ blocks.F], [blocks.B_k @ C, blocks.A_k]])
+
+
+def modal_spectral_radius(design: LoopDesign, plant) -> "SpectralCheck":
+    """Spectral radius of the loop on a modal plant: every eigenvalue of the dense matrix of
+    :func:`modal_loop_matrix` (no iteration: exact to rounding)."""
+    t0 = time.perf_counter()
+    Mx = modal_loop_matrix(design, plant)
+    lam, V = np.linalg.eig(Mx)
+    i = int(np.argmax(np.abs(lam)))
+    v = V[:, i]
+    n_p = plant.A.shape[0]
+    share = float(np.linalg.norm(v[:n_p]) ** 2 / max(np.linalg.norm(v) ** 2, np.finfo(float).tiny))
+    resid = float(np.linalg.norm(Mx @ v - lam[i] * v) / max(abs(lam[i]) * np.linalg.norm(v), np.finfo(float).tiny))
+    order = np.argsort(-np.abs(lam))[:N_EIGENVALUES]
+    return SpectralCheck(plant="modal", spectral_radius=float(abs(lam[i])), eigenvalues=lam[order],
+                         plant_share=share, controller_share=1.0 - share, n_states=int(Mx.shape[0]),
+                         residual=resid, verified=resid < RESIDUAL_TOL, n_matvec=0,
+                         wall_time_s=time.perf_counter() - t0)
 
 
 def full_order_spectral_radius(design: LoopDesign, plant: DiscreteSystem | AccuratePlant,

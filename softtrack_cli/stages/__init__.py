@@ -153,6 +153,12 @@ def run_stage(
     """
     config, base_dir = load_config(Path(config_path))
     out = out_dir_for(config, Path(config_path), out_dir)
+    return run_stage_for(stage_name, config, base_dir, out, force=force, reporter=reporter)
+
+
+def run_stage_for(stage_name: str, config: PipelineConfig, base_dir: Path, out: Path, *,
+                  force: bool = False, reporter: Any) -> Path:
+    """Run one stage of a loaded config into ``out`` (:func:`run_stage` without the file)."""
     stage = STAGES[stage_name]
     upstream = {name: fresh_artifact(name, config, base_dir, out) for name in stage.upstream(config)}
     sections = provenance_sections(stage, config, base_dir)

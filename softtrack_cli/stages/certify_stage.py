@@ -19,7 +19,8 @@ import numpy as np
 
 from .. import __version__
 from ..config import PipelineConfig
-from . import Stage, StageContext, StageOutput, register
+from ..errors import InputError
+from . import Stage, StageContext, StageOutput, config_error, register
 
 
 def _trajectory_files(config: PipelineConfig, base_dir: Path) -> list[Path]:
@@ -53,8 +54,8 @@ def compute(ctx: StageContext) -> StageOutput:
     uncertainty = str(ctx.inputs["synth-controller"].read("uncertainty"))
     limits = ActuatorLimits.from_mechanical(mech)
     # what the certificate covers: the shaped references of the config's scenarios
-    coverage = reference_coverage(shaped_scenarios(ctx.config, ctx.base_dir, mech, design, limits,
-                                                   static_gain(mech)))
+    coverage_scenarios = shaped_scenarios(ctx.config, ctx.base_dir, mech, design, limits, static_gain(mech))
+    coverage = reference_coverage(coverage_scenarios)
     s_bar = cfg.s_bar if cfg.s_bar is not None else coverage["s_bar"]
     x_star = None
     if design.follows_model:
@@ -73,10 +74,31 @@ def compute(ctx: StageContext) -> StageOutput:
         progress("full-order loop, design model", 0.5)
         design_plant = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
         rho_design = full_order_spectral_radius(design, design_plant, mech.C_m, mech.C_t, k=cfg.arpack_k, tol=cfg.arpack_tol)
-        progress("full-order loop, accurate plant", 0.75)
-        robot = AccuratePlant.from_mechanical(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
-        rho_robot = full_order_spectral_radius(design, robot, mech.C_m, mech.C_t, k=cfg.arpack_k, tol=cfg.arpack_tol)
-    decision = verdict(iss, rho_design.spectral_radius, rho_robot.spectral_radius, eta_plant == "accurate")
+        progress("full-order loop, the robot's exact sampled plant", 0.7)
+        rho_robot, robot_method = _robot_radius(design, mech, h, cfg, plant_cfg)
+        checks = []
+        if cfg.other_models:
+            from ..simulate.robustness import check_on_model, match_names
+            from .other_models import other_models
+
+            shaped = coverage_scenarios
+            names = {"cables": tuple(mech.cable_names), "measured": tuple(mech.measured_names),
+                     "tracked": tuple(mech.tracked_names)}
+            for j, om in enumerate(other_models(ctx.config, ctx.base_dir, ctx.out_dir, ctx.reporter)):
+                progress(f"other model {om['name']}", 0.8 + 0.15 * j / len(cfg.other_models))
+                other = om["mech"]
+                try:
+                    match_names(names, {"cables": tuple(other.cable_names), "measured": tuple(other.measured_names),
+                                        "tracked": tuple(other.tracked_names)}, om["name"])
+                    if abs(om["h"] - h) > 1e-12 * h:
+                        raise InputError(f"model {om['name']!r} was assembled at h = {om['h']} s, the design at {h} s")
+                except InputError as exc:
+                    raise config_error(f"certify -> other_models -> [{j}]", str(exc)) from None
+                chk = check_on_model(design, other, h, shaped, limits, name=om["name"],
+                                     method=cfg.spectral_method, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
+                checks.append((om, chk))
+    decision = verdict(iss, rho_design.spectral_radius, rho_robot.spectral_radius, eta_plant == "accurate",
+                       {om["name"]: chk.spectral_radius for om, chk in checks})
     ver = iss.verification
 
     def check(c_) -> dict[str, Any]:
@@ -120,8 +142,15 @@ def compute(ctx: StageContext) -> StageOutput:
         "full_order": {
             name: {"spectral_radius": float(sc.spectral_radius), "plant_share": float(sc.plant_share),
                    "controller_share": float(sc.controller_share), "states": int(sc.n_states),
-                   "residual": float(sc.residual), "verified": bool(sc.verified)}
-            for name, sc in (("design_model", rho_design), ("accurate_plant", rho_robot))
+                   "residual": float(sc.residual), "verified": bool(sc.verified), "method": method}
+            for name, sc, method in (("design_model", rho_design, "arpack"), ("accurate_plant", rho_robot, robot_method))
+        },
+        "other_models": {
+            om["name"]: {"source": om["source"], "content_hash": om["content_hash"], "dofs": chk.n_dofs,
+                         "frequencies_hz": [float(f) for f in chk.frequencies_hz],
+                         "spectral_radius": chk.spectral_radius, "stable": chk.stable, "method": chk.method,
+                         "scenarios": chk.scenarios}
+            for om, chk in checks
         },
         "eta_measured_on": eta_plant,
         "output_error_tracked_rel": float(bound.read("output_error/tracked_rel")),
@@ -177,14 +206,34 @@ def compute(ctx: StageContext) -> StageOutput:
                           f"{', '.join(ref['not_covered'])}")
         reporter.table(
             "full-order closed loop",
-            ["plant", "states", "spectral radius", "plant share of the eigenvector"],
-            [[n.replace("_", " "), v["states"], f"{v['spectral_radius']:.5f}", f"{100 * v['plant_share']:.1f} %"]
+            ["plant", "method", "states", "spectral radius", "plant share of the eigenvector"],
+            [[n.replace("_", " "), {"modal": "exact ZOH, modal", "arpack": "ARPACK"}[v["method"]], v["states"],
+              f"{v['spectral_radius']:.5f}", f"{100 * v['plant_share']:.1f} %"]
              for n, v in record["full_order"].items()],
         )
+        if checks:
+            rows = []
+            for om, chk in checks:
+                sc_ = chk.scenarios
+                p2p = next((v for k, v in sc_.items() if v.get("settling_time") is not None), None)
+                push = next((v for v in sc_.values() if v.get("push_recovery_time") is not None
+                             or v.get("push_recovered") is False), None)
+                sine = sc_.get("sinusoid")
+                rows.append([om["name"], chk.n_dofs, f"{chk.frequencies_hz[0]:.3f}" if chk.frequencies_hz.size else "—",
+                             f"{chk.spectral_radius:.5f}", "stable" if chk.stable else "UNSTABLE",
+                             "—" if p2p is None else f"{p2p['settling_time']:.2f}",
+                             "—" if push is None else ("not recovered" if not push["push_recovered"]
+                                                       else f"{push['push_recovery_time']:.2f}"),
+                             "—" if not sine or not sine.get("amplitude") else
+                             f"{100 * sine['tip_rms_error'] / sine['amplitude']:.3g} %"])
+            reporter.table("the design on other models of the robot",
+                           ["model", "DOFs", "f₁ (Hz)", "spectral radius", "loop", "settling (s)",
+                            "push recovered (s)", "sine RMS"], rows)
         reporter.info(f"certify: output reconstruction error {100 * record['output_error_tracked_rel']:.3g} % (tracked) "
                       f"beside η (method.md §4); η measured on the {eta_plant} plant")
         if decision.certified_for_robot:
-            reporter.info("certify: CERTIFIED for the robot (accurate full-order plant)")
+            on = "".join(f", {om['name']}" for om, _ in checks)
+            reporter.info(f"certify: CERTIFIED for the robot (accurate full-order plant{on})")
         else:
             reporter.info(f"certify: NOT certified for the robot (level: {decision.level})")
             for why in decision.reasons:
@@ -194,6 +243,25 @@ def compute(ctx: StageContext) -> StageOutput:
         f"certify: not certified for the robot ({decision.level}): " + "; ".join(decision.reasons)
     )
     return StageOutput(payload=payload, summary=summary, side_files=[write_yaml, plot], failure=failure)
+
+
+def _robot_radius(design, mech, h, cfg, plant_cfg):
+    """The loop's spectral radius on the robot's plant: the exact modal plant when the damping
+    is Rayleigh (every eigenvalue; ``certify.spectral_method: auto``), else ARPACK on the
+    generalised-α plant. Returns the SpectralCheck and the method's name."""
+    from ..errors import InputError
+    from ..lmi.fullorder import full_order_spectral_radius, modal_spectral_radius
+    from ..model.modal_plant import ModalPlant
+    from ..simulate.plant import AccuratePlant
+
+    if cfg.spectral_method in ("auto", "modal"):
+        try:
+            return modal_spectral_radius(design, ModalPlant.from_mechanical(mech, h)), "modal"
+        except InputError:
+            if cfg.spectral_method == "modal":
+                raise
+    robot = AccuratePlant.from_mechanical(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
+    return full_order_spectral_radius(design, robot, mech.C_m, mech.C_t, k=cfg.arpack_k, tol=cfg.arpack_tol), "arpack"
 
 
 def _matrix(iss, name: str) -> np.ndarray:
