@@ -261,23 +261,40 @@ def plot_singular_values(path: Path, response: Mapping[str, np.ndarray], order: 
     return _save(fig, path)
 
 
-def plot_scenario(path: Path, result, baseline, wanted: np.ndarray, names, cable_names, limits) -> Path:
-    """One scenario in the style of the paper's Fig. 7–9: wanted, reference-model and plant
-    outputs per tracked axis (mm), the open-loop baseline dashed, and the cable tensions."""
+#: The paper's colours (Fig. 7–9): the wanted trajectory black, the reference model's output
+#: red, the robot's tip blue; the open-loop baseline green.
+WANTED_STYLE = dict(color="k", lw=2.4, alpha=0.55, label="wanted")
+REFERENCE_STYLE = dict(color="tab:red", lw=1.3, ls="--", label="reference model")
+TIP_STYLE = dict(color="tab:blue", lw=1.1, label="robot (closed loop)")
+OPEN_LOOP_STYLE = dict(color="tab:green", lw=1.0, ls=":", label="open loop")
+
+
+def plot_scenario(path: Path, result, baseline, wanted: np.ndarray, names, cable_names, limits,
+                  plane: Sequence[str] | None = None) -> Path:
+    """One scenario in the style of the paper's Fig. 7–9: the wanted trajectory (black), the
+    reference model's output (red) and the robot's tip (blue) per tracked output (mm), the
+    open-loop baseline dotted, and the cable tensions. With exact shaping the red curve lies on
+    the black one. ``plane``: two tracked outputs drawn against each other in one more panel
+    (a circle or a figure-8 in the x–y plane)."""
     axes_idx = [i for i, n in enumerate(names)]
-    fig = _new_figure((7, 2.0 * (len(axes_idx) + 1)))
-    axs = fig.subplots(len(axes_idx) + 1, 1, sharex=True, squeeze=False)[:, 0]
+    extra = 1 if plane else 0
+    fig = _new_figure((7, 2.0 * (len(axes_idx) + 1) + 3.2 * extra))
+    grid = fig.add_gridspec(len(axes_idx) + 1 + extra, 1,
+                            height_ratios=[1.0] * (len(axes_idx) + 1) + ([1.8] if extra else []))
+    axs = [fig.add_subplot(grid[0])]
+    axs += [fig.add_subplot(grid[k], sharex=axs[0]) for k in range(1, len(axes_idx) + 1)]
     t = result.t
     for ax, i in zip(axs, axes_idx):
-        ax.plot(t[: len(wanted)], 1e3 * wanted[:, i], "k:", label="wanted")
-        ax.plot(t, 1e3 * result.y_ref[:, i], color="C3", lw=1, label="reference model")
-        ax.plot(t, 1e3 * result.y_t[:, i], color="C0", lw=1.4, label="closed loop")
+        ax.plot(t[: len(wanted)], 1e3 * wanted[:, i], **WANTED_STYLE)
+        if result.y_ref is not None:
+            ax.plot(t, 1e3 * result.y_ref[:, i], **REFERENCE_STYLE)
+        ax.plot(t, 1e3 * result.y_t[:, i], **TIP_STYLE)
         if baseline is not None:
-            ax.plot(baseline.t, 1e3 * baseline.y_t[:, i], color="C2", ls="--", lw=1, label="open loop")
+            ax.plot(baseline.t, 1e3 * baseline.y_t[:, i], **OPEN_LOOP_STYLE)
         ax.set_ylabel(f"{names[i]} (mm)")
         ax.grid(alpha=0.3)
     axs[0].legend(fontsize=7, ncol=4, loc="upper right")
-    ax = axs[-1]
+    ax = axs[len(axes_idx)]
     tension = np.asarray(result.tension)
     for j in range(tension.shape[1]):
         ax.plot(t[: tension.shape[0]], tension[:, j], lw=1, label=cable_names[j])
@@ -287,6 +304,17 @@ def plot_scenario(path: Path, result, baseline, wanted: np.ndarray, names, cable
     ax.set_xlabel("time (s)")
     ax.legend(fontsize=7, ncol=4)
     ax.grid(alpha=0.3)
+    if plane:
+        a, b = (list(names).index(n) for n in plane)
+        ax = fig.add_subplot(grid[-1])
+        ax.plot(1e3 * wanted[:, a], 1e3 * wanted[:, b], **WANTED_STYLE)
+        if result.y_ref is not None:
+            ax.plot(1e3 * result.y_ref[:, a], 1e3 * result.y_ref[:, b], **REFERENCE_STYLE)
+        ax.plot(1e3 * result.y_t[:, a], 1e3 * result.y_t[:, b], **TIP_STYLE)
+        ax.set_xlabel(f"{plane[0]} (mm)")
+        ax.set_ylabel(f"{plane[1]} (mm)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
     return _save(fig, path)
 
 

@@ -127,7 +127,10 @@ def compute(ctx: StageContext) -> StageOutput:
         from ..artifacts import write_text_atomic
 
         for name, (res, base, sc) in results.items():
-            plot_scenario(ctx.out_dir / f"simulate_{name}.png", res, base, sc.wanted, names, mech.cable_names, limits)
+            axes = sc.info.get("axes") or []
+            plane = axes if len(axes) == 2 else None
+            plot_scenario(ctx.out_dir / f"simulate_{name}.png", res, base, sc.wanted, names, mech.cable_names, limits,
+                          plane=plane)
         path = ctx.out_dir / "metrics.yaml"
         write_text_atomic(path, yaml.safe_dump(_plain(metrics), sort_keys=False))
         return path
