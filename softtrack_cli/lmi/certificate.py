@@ -1478,7 +1478,7 @@ def loop_design(model, observer, controller, reference) -> LoopDesign:
         q_d=observer.q_d, A_s=reference.A_s, B_s=reference.B_s, C_s=reference.C_s,
         L=controller.L, L_star=controller.L_star, L_i=controller.L_i,
         feedforward=controller.feedforward, alpha_o=observer.alpha_o,
-        alpha_c=controller.alpha_c)
+        alpha_c=controller.alpha_c, reference_kind=reference.kind)
 
 
 @dataclass(frozen=True)
