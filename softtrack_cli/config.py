@@ -529,10 +529,22 @@ class ObjectiveWeights(_Section):
 
 
 class ControllerSection(_Section):
-    """Stage ``synth-controller``: the PI-like tracking controller by LMI (33'), method.md §6."""
+    """Stage ``synth-controller``: the tracking controller by LMI (33'), method.md §6, §6b.
 
-    reference: Literal["decoupled", "plant"] = Field(
-        "decoupled", description="reference model: decoupled lags per tracked output (s* = wanted output), or the plant"
+    The default law is model-following (method.md §6b): the reference model is the design model,
+    driven by the shaped feedforward ``s*`` that makes its tip follow the wanted trajectory
+    exactly, and the feedback acts on ``x̂_r − x_r*`` only, so it rejects what the model does not
+    know (modelling error, disturbances) and is not driven by the reference.
+    """
+
+    reference: Literal["model-following", "decoupled", "plant"] = Field(
+        "model-following",
+        description="model-following (the design model driven by the shaped feedforward, feedback on x̂ − x*), "
+        "decoupled lags per tracked output (the paper's), or the plant with the paper's law",
+    )
+    chain: Literal["zoh", "direct"] = Field(
+        "zoh", description="decoupled: the toolbox's zero-order hold of the lag chains, or chains defined directly in discrete "
+        "time (no finite zeros: exactly invertible, for simulate.shaping)"
     )
     pole_choice: Literal["slowest", "fastest"] = Field("slowest", description="decoupled: which reduced poles set the lags")
     reference_pole_factor: PositiveFloat = Field(1.5, description="decoupled: lag poles at this × the reduced poles' real parts")
@@ -544,7 +556,9 @@ class ControllerSection(_Section):
     structure: Literal["full", "block-diagonal"] = Field(
         "full", description="full X_t (33'), or the paper's literal block-diagonal (33), infeasible with integral action"
     )
-    feedforward: bool = Field(False, description="u_ff = N s* with B_r N = B_r* (beyond the paper)")
+    feedforward: bool = Field(
+        False, description="decoupled/plant: u_ff = N s* with B_r N = B_r* (beyond the paper); the model-following law always has its feedforward"
+    )
     condition_bound: float = Field(
         1e4, gt=1, le=1e8,
         description="x̄ of t I ⪯ X_t ⪯ x̄ t I: the optimum of (33') is not attained without it and sits on it (lmi/controller.py)",
@@ -555,15 +569,51 @@ class ControllerSection(_Section):
         description="SDP solver of (33''): 'auto' = 'structured' (CVXOPT with the Kronecker Schur complement, lmi/structured.py; cvxpy's path if it fails), or one through cvxpy",
     )
 
+    @model_validator(mode="after")
+    def _law(self) -> "ControllerSection":
+        if self.reference == "model-following":
+            if self.structure != "full":
+                raise ValueError("the model-following law is designed with structure 'full' (33') only")
+            if self.feedforward:
+                raise ValueError("'feedforward' is for the decoupled and plant references: the "
+                                 "model-following law always applies its feedforward s*")
+        return self
+
 
 # --------------------------------------------------------------------------------------
 # certify
 # --------------------------------------------------------------------------------------
 
 
+class OtherModel(_Section):
+    """Another model of the same robot that the design is checked on (a finer mesh, another
+    element, another material). Give ``overrides`` (merged into this config's ``mesh``,
+    ``material`` and ``assemble`` sections; the model is meshed and assembled into
+    ``<out>/models/<name>``), or ``config`` (another config file's robot), or ``artifact``
+    (an ``assemble`` artifact, model.h5). Its cables and outputs must have the design's names."""
+
+    name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_-]*$", description="the model's name in the verdict")
+    overrides: dict[str, Any] | None = Field(
+        None, description="sections mesh / material / assemble to change, e.g. {mesh: {trunk: {refinement: 2.0}}}"
+    )
+    config: Path | None = Field(None, description="a config file whose robot is the model; relative to this config")
+    artifact: Path | None = Field(None, description="an assemble artifact (model.h5); relative to this config")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> "OtherModel":
+        given = [k for k in ("overrides", "config", "artifact") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(f"give exactly one of 'overrides', 'config', 'artifact' (got {given or 'none'})")
+        if self.overrides is not None:
+            bad = sorted(set(self.overrides) - {"mesh", "material", "assemble"})
+            if bad:
+                raise ValueError(f"overrides may change mesh, material and assemble only, not {bad}")
+        return self
+
+
 class CertifySection(_Section):
     """Stage ``certify`` (method.md §7, §9): the ISS certificate (35), the manifold (41) and
-    the full-order spectral radii."""
+    the full-order spectral radii, on the model and on other models of the same robot."""
 
     alpha: float | None = Field(None, gt=0, lt=1, description="fix α of (35); default: searched over (0, 1 − ρ(G)²)")
     alpha_tol: float = Field(1e-3, gt=0, lt=1, description="α search tolerance, relative to 1 − ρ(G)²")
@@ -583,11 +633,22 @@ class CertifySection(_Section):
     with_l1: bool = Field(True, description="also report the ℓ1 impulse-response bound (a start at rest)")
     arpack_k: int = Field(6, ge=1, le=50, description="eigenvalues sought by ARPACK")
     arpack_tol: float = Field(1e-8, gt=0, lt=1e-2, description="ARPACK tolerance")
+    spectral_method: Literal["auto", "modal", "arpack"] = Field(
+        "auto",
+        description="the robot's closed loop: the exact zero-order-hold modal plant, every eigenvalue (model/modal_plant.py; "
+        "needs Rayleigh damping), or ARPACK on the generalised-α plant; auto: modal when the damping is Rayleigh",
+    )
+    other_models: list[OtherModel] = Field(
+        [], description="other models of the same robot the design must also hold on (verdict table)"
+    )
 
 
 # --------------------------------------------------------------------------------------
 # simulate
 # --------------------------------------------------------------------------------------
+
+
+MoveTime = Union[PositiveFloat, Literal["auto"]]
 
 
 class PointToPointSpec(_Section):
@@ -598,6 +659,11 @@ class PointToPointSpec(_Section):
     )
     hold: PositiveFloat = Field(6.0, description="time at each target, s")
     lead: float = Field(0.2, ge=0, description="time at rest before the first move, s")
+    move_time: MoveTime | None = Field(
+        "auto",
+        description="each move is a minimum-jerk transition of this duration, s; auto: the shortest whole number of "
+        "periods (at least 2) whose shaped input stays within the tension limits; null: steps (the paper's)",
+    )
 
 
 class PushSpec(_Section):
@@ -608,6 +674,7 @@ class PushSpec(_Section):
     duration: PositiveFloat = Field(0.2, description="how long the force acts, s")
     settle: PositiveFloat = Field(4.0, description="time on target before the push, s")
     after: PositiveFloat = Field(4.0, description="time after the push, s")
+    move_time: MoveTime | None = Field("auto", description="the approach to the target, as point_to_point.move_time")
 
 
 class SinusoidSpec(_Section):
@@ -617,6 +684,7 @@ class SinusoidSpec(_Section):
     frequency: PositiveFloat = Field(0.2, description="Hz, below Nyquist")
     duration: PositiveFloat = Field(10.0, description="s")
     axis: Literal["x", "y", "z"] = "x"
+    lead: float = Field(0.2, ge=0, description="time at rest before the sine starts, s")
 
 
 class BeyondSpec(_Section):
@@ -625,6 +693,137 @@ class BeyondSpec(_Section):
     direction: Vec3 = Field((1.0, 0.0, 0.0), description="direction of the target from rest")
     factor: float = Field(1.5, gt=1, description="target distance as a multiple of the reachable one")
     hold: PositiveFloat = Field(3.0, description="s")
+
+
+OutputName = Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_.]*$")]
+
+
+class _TrajectoryBase(_Section):
+    """Common keys of a wanted trajectory (simulate.trajectories)."""
+
+    name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_-]*$", description="the trajectory's name (plots, metrics)")
+    lead: float = Field(0.2, ge=0, description="time at rest first, s")
+    lead_in: float = Field(
+        1.0, ge=0, description="a C² quintic from rest to the trajectory's start (position, velocity, acceleration), s"
+    )
+    allow_saturation: bool = Field(
+        False, description="run it even when its shaped input leaves the tension limits (a warning instead of an error)"
+    )
+
+
+class SineTrajectory(_TrajectoryBase):
+    """``centre + amplitude sin(2π f t)`` on one tracked output."""
+
+    kind: Literal["sine"]
+    axes: list[OutputName] = Field(["tip.x"], min_length=1, max_length=1, description="the tracked output")
+    amplitude: PositiveFloat = Field(description="m", json_schema_extra=LENGTH)
+    frequency: PositiveFloat = Field(description="Hz, below Nyquist")
+    duration: PositiveFloat = Field(10.0, description="s")
+    centre: float = Field(0.0, description="offset from rest, m", json_schema_extra=LENGTH)
+
+
+class CircleTrajectory(_TrajectoryBase):
+    """A circle in the plane of two tracked outputs, from ``centre + (R, 0)``, counter-clockwise."""
+
+    kind: Literal["circle"]
+    axes: list[OutputName] = Field(["tip.x", "tip.y"], min_length=2, max_length=2, description="the plane")
+    radius: PositiveFloat = Field(description="m", json_schema_extra=LENGTH)
+    period: PositiveFloat = Field(description="s per turn")
+    repetitions: PositiveFloat = Field(1.0, description="turns")
+    centre: tuple[float, float] = Field((0.0, 0.0), description="offset from rest in the plane, m", json_schema_extra=LENGTH)
+
+
+class Figure8Trajectory(_TrajectoryBase):
+    """The Lissajous 1:2 figure-8 ``centre + (a sin θ, b sin 2θ)`` in the plane of two tracked outputs."""
+
+    kind: Literal["figure8"]
+    axes: list[OutputName] = Field(["tip.x", "tip.y"], min_length=2, max_length=2, description="the plane")
+    size: tuple[PositiveFloat, PositiveFloat] = Field(
+        description="half-widths (a, b) along the two axes, m", json_schema_extra=LENGTH)
+    period: PositiveFloat = Field(description="s per figure")
+    repetitions: PositiveFloat = Field(1.0, description="figures")
+    centre: tuple[float, float] = Field((0.0, 0.0), description="offset from rest in the plane, m", json_schema_extra=LENGTH)
+
+
+class MoveTrajectory(_TrajectoryBase):
+    """A minimum-jerk point-to-point move from rest, then held."""
+
+    kind: Literal["minimum-jerk"]
+    axes: list[OutputName] = Field(["tip.x", "tip.y", "tip.z"], min_length=1, description="the tracked outputs moved")
+    target: list[float] = Field(min_length=1, description="one value per axis, m", json_schema_extra=LENGTH)
+    move_time: PositiveFloat = Field(description="duration of the move, s")
+    hold: PositiveFloat = Field(2.0, description="time held at the target, s")
+
+    @model_validator(mode="after")
+    def _sizes(self) -> "MoveTrajectory":
+        if len(self.target) != len(self.axes):
+            raise ValueError(f"'target' has {len(self.target)} values for {len(self.axes)} axes")
+        return self
+
+
+class WaypointTrajectory(_TrajectoryBase):
+    """Waypoints joined by a C² cubic spline under speed and acceleration limits."""
+
+    kind: Literal["waypoints"]
+    axes: list[OutputName] = Field(["tip.x", "tip.y", "tip.z"], min_length=1, description="the tracked outputs")
+    points: list[list[float]] = Field(min_length=2, description="waypoints, one value per axis each, m", json_schema_extra=LENGTH)
+    times: list[float] | None = Field(None, description="s, increasing from 0; default: chosen from the limits")
+    max_speed: PositiveFloat | None = Field(None, description="m/s", json_schema_extra=LENGTH)
+    max_acceleration: PositiveFloat | None = Field(None, description="m/s²", json_schema_extra=LENGTH)
+
+    @model_validator(mode="after")
+    def _sizes(self) -> "WaypointTrajectory":
+        bad = [i for i, p in enumerate(self.points) if len(p) != len(self.axes)]
+        if bad:
+            raise ValueError(f"waypoint {bad[0]} has {len(self.points[bad[0]])} values for {len(self.axes)} axes")
+        if self.times is not None and len(self.times) != len(self.points):
+            raise ValueError(f"'times' has {len(self.times)} values for {len(self.points)} waypoints")
+        if self.times is None and self.max_speed is None and self.max_acceleration is None:
+            raise ValueError("without 'times', give max_speed or max_acceleration")
+        return self
+
+
+class TrajectoryUnits(_Section):
+    """Units of a trajectory file's columns (converted to SI on load)."""
+
+    time: Literal["s", "ms"] = Field("s", description="time column")
+    length: Literal["m", "cm", "mm", "um"] = Field("m", description="tip coordinates")
+
+
+class FileTrajectory(_TrajectoryBase):
+    """A time series from a file: CSV with a header (``t, tip.x, ...``), NPZ or HDF5 arrays.
+
+    Resampled to ``assemble.h`` by a C² cubic spline through its samples (not-a-knot ends), or
+    taken as it is when sampled at ``h`` already; the time column is shifted to start at 0.
+    """
+
+    kind: Literal["file"]
+    path: Path = Field(description="the file; relative to the config file")
+    format: Literal["auto", "csv", "npz", "hdf5"] = Field("auto", description="auto: from the extension")
+    units: TrajectoryUnits = TrajectoryUnits()
+    time_column: str = Field("t", description="name of the time column / array / dataset")
+    group: str | None = Field(None, description="HDF5: the group holding the datasets")
+
+
+TrajectorySpec = Annotated[
+    Union[SineTrajectory, CircleTrajectory, Figure8Trajectory, MoveTrajectory, WaypointTrajectory, FileTrajectory],
+    Field(discriminator="kind"),
+]
+
+
+class ShapingSpec(_Section):
+    """Exact reference shaping (method.md §6b; lmi/shaping.py)."""
+
+    enabled: bool = Field(
+        False, description="decoupled reference: shape s* so that its output is the wanted trajectory (needs controller.chain: "
+        "direct); off, s* is the wanted output (the paper's). The model-following law is always shaped"
+    )
+    tension_margin: float = Field(
+        0.01, ge=0, description="kept inside the tension limits for the feedback, N", json_schema_extra=_unit("force")
+    )
+    internal_rows: bool = Field(
+        True, description="let the references of internal tracked rows (cable combinations, wanted 0) keep the tensions within limits"
+    )
 
 
 class SimulateSection(_Section):
@@ -638,7 +837,9 @@ class SimulateSection(_Section):
     impulse_tol: float = Field(1e-9, gt=0, le=1e-3, description="relative energy where the impulse responses are cut")
     anti_windup: Literal["back-calculation", "conditional", "none"] = Field("back-calculation", description="integrator anti-windup")
     back_calculation_gain: float = Field(1.0, gt=0, lt=2, description="1 removes the saturated part in one sample")
-    feedforward: bool = Field(False, description="apply u_ff = N s* (needs controller.feedforward)")
+    feedforward: bool | None = Field(
+        None, description="apply u_ff = N s*; null: as designed (always for the model-following law)"
+    )
     noise_std: float = Field(
         0.0, ge=0, description="measurement noise standard deviation, output units (m)", json_schema_extra=LENGTH
     )
@@ -646,10 +847,25 @@ class SimulateSection(_Section):
     marker: str = Field("tip", description="marker pushed and reported")
     open_loop_baseline: bool = Field(True, description="also run the open-loop static-inverse baseline (Fig. 5, 6)")
     manifold_radius_sq: PositiveFloat | None = Field(None, description="check ‖x_r‖² against this radius (from certify)")
+    shaping: ShapingSpec = ShapingSpec()
     point_to_point: PointToPointSpec | None = PointToPointSpec(targets=[(0.005, 0.0, 0.0), (0.0, 0.005, 0.0)])
     push: PushSpec | None = PushSpec(target=(0.005, 0.0, 0.0), force=(0.0, 0.015, 0.0))
     sinusoid: SinusoidSpec | None = SinusoidSpec()
     beyond_workspace: BeyondSpec | None = BeyondSpec()
+    trajectories: list[TrajectorySpec] = Field(
+        [], description="wanted trajectories: sine, circle, figure8, minimum-jerk, waypoints, file (see their keys)"
+    )
+
+    @model_validator(mode="after")
+    def _names(self) -> "SimulateSection":
+        names = [t.name for t in self.trajectories]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"trajectory names must be unique: {', '.join(dup)} repeated")
+        builtin = {"point-to-point", "push", "sinusoid", "beyond-workspace"} & set(names)
+        if builtin:
+            raise ValueError(f"trajectory name {sorted(builtin)[0]!r} is a built-in scenario's")
+        return self
 
 
 # --------------------------------------------------------------------------------------

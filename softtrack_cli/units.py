@@ -91,6 +91,28 @@ def _submodel(annotation: Any) -> tuple[type[BaseModel] | None, bool]:
     return None, False
 
 
+def _variants(annotation: Any) -> list[type[BaseModel]]:
+    """Every section model of a (list of a) union annotation, e.g. the trajectory kinds."""
+    out = []
+    for arg in typing.get_args(annotation):
+        if isinstance(arg, type) and issubclass(arg, BaseModel):
+            out.append(arg)
+        else:
+            out.extend(_variants(arg))
+    return out
+
+
+def _pick(models: list[type[BaseModel]], raw: Any) -> type[BaseModel] | None:
+    """The variant of a tagged union whose ``kind`` literal is the raw item's ``kind``."""
+    if not isinstance(raw, dict):
+        return None
+    for m in models:
+        f = m.model_fields.get("kind")
+        if f is not None and raw.get("kind") in typing.get_args(f.annotation):
+            return m
+    return None
+
+
 def field_dimension(field: Any) -> str | None:
     """The dimension a config field declares, or None."""
     extra = field.json_schema_extra
@@ -125,10 +147,14 @@ def _convert(model: type[BaseModel], raw: Any, units: dict[str, str]) -> Any:
             out[key] = _scale(value, factor(dim, **units))
         else:
             sub, is_list = _submodel(field.annotation)
+            variants = _variants(field.annotation)
             if sub is None:
                 out[key] = value
             elif is_list and isinstance(value, list):
-                out[key] = [_convert(sub, v, units) for v in value]
+                if len(variants) > 1:     # a tagged union: each item by its kind
+                    out[key] = [_convert(_pick(variants, v) or sub, v, units) for v in value]
+                else:
+                    out[key] = [_convert(sub, v, units) for v in value]
             else:
                 out[key] = _convert(sub, value, units)
     return out

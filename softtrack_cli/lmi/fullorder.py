@@ -100,18 +100,21 @@ def controller_blocks(design: LoopDesign) -> ControllerBlocks:
     F_xi = np.zeros((m, n_o))
     F_xi[:, :r] = -design.L
     F_xi[:, r:r + m] = -np.eye(m)
-    F = np.hstack([F_xi, -design.L_star, -design.L_i])
-    n_c = n_o + r + p_t
+    # the model-following law's reference generator x_r* is driven by s* alone: outside the
+    # homogeneous loop (s* = 0 keeps it at 0), so it is no state of the loop
+    n_ref = 0 if design.follows_model else r
+    F = np.hstack([F_xi, -design.L_star[:, :n_ref], -design.L_i])
+    n_c = n_o + n_ref + p_t
     A_k = np.zeros((n_c, n_c))
     A_k[:n_o, :n_o] = design.A_o - design.K_o @ design.C_o + design.B_o @ F_xi
-    A_k[:n_o, n_o:n_o + r] = design.B_o @ (-design.L_star)
-    A_k[:n_o, n_o + r:] = design.B_o @ (-design.L_i)
-    A_k[n_o:n_o + r, n_o:n_o + r] = design.A_s
-    A_k[n_o + r:, n_o:n_o + r] = -design.C_s
-    A_k[n_o + r:, n_o + r:] = np.eye(p_t)
+    A_k[:n_o, n_o:n_o + n_ref] = design.B_o @ (-design.L_star[:, :n_ref])
+    A_k[:n_o, n_o + n_ref:] = design.B_o @ (-design.L_i)
+    A_k[n_o:n_o + n_ref, n_o:n_o + n_ref] = design.A_s[:n_ref, :n_ref]
+    A_k[n_o + n_ref:, n_o:n_o + n_ref] = -design.C_s[:, :n_ref]
+    A_k[n_o + n_ref:, n_o + n_ref:] = np.eye(p_t)
     B_k = np.zeros((n_c, p_m + p_t))
     B_k[:n_o, :p_m] = design.K_o
-    B_k[n_o + r:, p_m:] = np.eye(p_t)
+    B_k[n_o + n_ref:, p_m:] = np.eye(p_t)
     return ControllerBlocks(A_k=A_k, B_k=B_k, F=F, n_c=n_c)
 
 
@@ -231,7 +234,7 @@ class SpectralCheck:
 
     Attributes
     ----------
-    plant : {"design-model", "accurate"}
+    plant : {"design-model", "accurate", "modal"}
     spectral_radius : float
         ``max |λ|`` of the computed eigenvalues.
     eigenvalues : (k,) complex
@@ -338,6 +341,40 @@ def loop_spectral_radius(loop: FullOrderLoop, *, k: int = N_EIGENVALUES,
                          plant_share=w_p / tot, controller_share=w_c / tot, residual=res,
                          verified=res <= RESIDUAL_TOL, n_states=n_tot,
                          n_matvec=loop.n_matvec - m0, wall_time_s=time.perf_counter() - t0)
+
+
+def modal_loop_matrix(design: LoopDesign, plant) -> np.ndarray:
+    """The closed loop of a :class:`~softtrack_cli.model.modal_plant.ModalPlant` and the
+    controller as one dense matrix on ``(z, c)`` (module docstring's loop, with the modal
+    plant ``z⁺ = A z + B_u u``, ``y = C z``)::
+
+        [[A, B_u F], [B_k C, A_k]],   C = [C_m; C_t].
+    """
+    blocks = controller_blocks(design)
+    if plant.m != design.m or plant.p_m != design.C_o.shape[0] or plant.p_t != design.p_t:
+        raise InputError(f"the modal plant has {plant.m} cables, {plant.p_m} measured and {plant.p_t} "
+                         f"tracked rows; the design {design.m}, {design.C_o.shape[0]}, {design.p_t}")
+    Bu = plant.B[:, :plant.m]
+    C = np.vstack([plant.C_m, plant.C_t])
+    return np.block([[plant.A, Bu @ blocks.F], [blocks.B_k @ C, blocks.A_k]])
+
+
+def modal_spectral_radius(design: LoopDesign, plant) -> "SpectralCheck":
+    """Spectral radius of the loop on a modal plant: every eigenvalue of the dense matrix of
+    :func:`modal_loop_matrix` (no iteration: exact to rounding)."""
+    t0 = time.perf_counter()
+    Mx = modal_loop_matrix(design, plant)
+    lam, V = np.linalg.eig(Mx)
+    i = int(np.argmax(np.abs(lam)))
+    v = V[:, i]
+    n_p = plant.A.shape[0]
+    share = float(np.linalg.norm(v[:n_p]) ** 2 / max(np.linalg.norm(v) ** 2, np.finfo(float).tiny))
+    resid = float(np.linalg.norm(Mx @ v - lam[i] * v) / max(abs(lam[i]) * np.linalg.norm(v), np.finfo(float).tiny))
+    order = np.argsort(-np.abs(lam))[:N_EIGENVALUES]
+    return SpectralCheck(plant="modal", spectral_radius=float(abs(lam[i])), eigenvalues=lam[order],
+                         plant_share=share, controller_share=1.0 - share, n_states=int(Mx.shape[0]),
+                         residual=resid, verified=resid < RESIDUAL_TOL, n_matvec=0,
+                         wall_time_s=time.perf_counter() - t0)
 
 
 def full_order_spectral_radius(design: LoopDesign, plant: DiscreteSystem | AccuratePlant,

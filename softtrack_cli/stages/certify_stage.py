@@ -19,36 +19,29 @@ import numpy as np
 
 from .. import __version__
 from ..config import PipelineConfig
-from . import Stage, StageContext, StageOutput, register
+from ..errors import InputError
+from . import Stage, StageContext, StageOutput, config_error, register
+
+
+def _trajectory_files(config: PipelineConfig, base_dir: Path) -> list[Path]:
+    from .scenario_setup import trajectory_files
+
+    return trajectory_files(config, base_dir)
 
 
 def _upstream(config: PipelineConfig) -> tuple[str, ...]:
     return ("assemble", "reduce", "bound", "synth-observer", "synth-controller")
 
 
-def reference_bound(config: PipelineConfig, tracked_names: list[str]) -> float:
-    """s̄: the largest ‖s*‖ of the simulate section's references (tracked-output units).
-
-    For the decoupled reference model s* is the wanted tracked output itself: tip targets
-    (m) for the tip rows, 0 for the others.
-    """
-    sim = config.simulate
-    candidates = [0.0]
-    if sim.point_to_point is not None:
-        candidates += [float(np.linalg.norm(t)) for t in sim.point_to_point.targets]
-    if sim.push is not None:
-        candidates.append(float(np.linalg.norm(sim.push.target)))
-    if sim.sinusoid is not None:
-        candidates.append(float(sim.sinusoid.amplitude))
-    return max(candidates)
-
-
 def compute(ctx: StageContext) -> StageOutput:
     from ..lmi.certificate import certify_iss, verdict
     from ..lmi.fullorder import full_order_spectral_radius
     from ..model.descriptor import DescriptorModel, DiscreteSystem
+    from ..simulate.closed_loop import ActuatorLimits
     from ..simulate.plant import AccuratePlant
+    from ..simulate.scenarios import static_gain
     from .assemble_stage import mechanical_from_artifact
+    from .scenario_setup import reference_coverage, shaped_scenarios
     from .synth_stages import loop_from_artifacts
 
     cfg, plant_cfg = ctx.config.certify, ctx.config.plant
@@ -59,21 +52,53 @@ def compute(ctx: StageContext) -> StageOutput:
     c = float(bound.read("workspace_level"))
     eta_plant = str(bound.read("plant"))
     uncertainty = str(ctx.inputs["synth-controller"].read("uncertainty"))
-    s_bar = cfg.s_bar if cfg.s_bar is not None else reference_bound(ctx.config, list(mech.tracked_names))
+    limits = ActuatorLimits.from_mechanical(mech)
+    # what the certificate covers: the shaped references of the config's scenarios
+    coverage_scenarios = shaped_scenarios(ctx.config, ctx.base_dir, mech, design, limits, static_gain(mech))
+    coverage = reference_coverage(coverage_scenarios)
+    s_bar = cfg.s_bar if cfg.s_bar is not None else coverage["s_bar"]
+    x_star = None
+    if design.follows_model:
+        x_star = coverage["x_star_bound"]
+        if cfg.s_bar is not None:     # any reference with ‖s*‖ ≤ s̄: ‖x_r*‖ ≤ s̄ Σ_j ‖A_r^j B_r‖
+            from ..lmi.certificate import reference_state_gain
+
+            x_star = float(cfg.s_bar) * reference_state_gain(design)
     with ctx.reporter.progress("certify") as progress:
         progress("ISS certificate (35)", 0.05)
         iss = certify_iss(
             design, eta, s_bar, workspace_level=c, alpha=cfg.alpha, alpha_tol=cfg.alpha_tol,
             normalisation=cfg.normalisation, variant=cfg.variant, uncertainty=uncertainty,
-            solver=cfg.solver, margin=cfg.margin, with_l1=cfg.with_l1,
+            solver=cfg.solver, margin=cfg.margin, with_l1=cfg.with_l1, reference_state_bound=x_star,
         )
         progress("full-order loop, design model", 0.5)
         design_plant = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
         rho_design = full_order_spectral_radius(design, design_plant, mech.C_m, mech.C_t, k=cfg.arpack_k, tol=cfg.arpack_tol)
-        progress("full-order loop, accurate plant", 0.75)
-        robot = AccuratePlant.from_mechanical(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
-        rho_robot = full_order_spectral_radius(design, robot, mech.C_m, mech.C_t, k=cfg.arpack_k, tol=cfg.arpack_tol)
-    decision = verdict(iss, rho_design.spectral_radius, rho_robot.spectral_radius, eta_plant == "accurate")
+        progress("full-order loop, the robot's exact sampled plant", 0.7)
+        rho_robot, robot_method = _robot_radius(design, mech, h, cfg, plant_cfg)
+        checks = []
+        if cfg.other_models:
+            from ..simulate.robustness import check_on_model, match_names
+            from .other_models import other_models
+
+            shaped = coverage_scenarios
+            names = {"cables": tuple(mech.cable_names), "measured": tuple(mech.measured_names),
+                     "tracked": tuple(mech.tracked_names)}
+            for j, om in enumerate(other_models(ctx.config, ctx.base_dir, ctx.out_dir, ctx.reporter)):
+                progress(f"other model {om['name']}", 0.8 + 0.15 * j / len(cfg.other_models))
+                other = om["mech"]
+                try:
+                    match_names(names, {"cables": tuple(other.cable_names), "measured": tuple(other.measured_names),
+                                        "tracked": tuple(other.tracked_names)}, om["name"])
+                    if abs(om["h"] - h) > 1e-12 * h:
+                        raise InputError(f"model {om['name']!r} was assembled at h = {om['h']} s, the design at {h} s")
+                except InputError as exc:
+                    raise config_error(f"certify -> other_models -> [{j}]", str(exc)) from None
+                chk = check_on_model(design, other, h, shaped, limits, name=om["name"],
+                                     method=cfg.spectral_method, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
+                checks.append((om, chk))
+    decision = verdict(iss, rho_design.spectral_radius, rho_robot.spectral_radius, eta_plant == "accurate",
+                       {om["name"]: chk.spectral_radius for om, chk in checks})
     ver = iss.verification
 
     def check(c_) -> dict[str, Any]:
@@ -102,13 +127,30 @@ def compute(ctx: StageContext) -> StageOutput:
             "checks": {"lmi35": check(ver.lmi if ver else None), "normalisation": check((ver.tight if iss.normalisation == "tight" else ver.paper) if ver else None),
                        "lmi35_dual": check(ver.dual_lmi if ver else None)},
             "l1_radius_sq_from_rest": None if iss.l1 is None else float(iss.l1.radius_sq),
-            "covers": "(35): any initial state, every ‖ε‖ ≤ η and ‖s*‖ ≤ s̄; ℓ1 bound: a start at rest only",
+            "covers": ("(35) on the error loop (e_t, x_i, e_o): any initial error, every ‖ε‖ ≤ η; the manifold "
+                       "adds ‖x_r*‖ ≤ X̄* of the references covered; ℓ1 bound: a start at rest only"
+                       if design.follows_model else
+                       "(35): any initial state, every ‖ε‖ ≤ η and ‖s*‖ ≤ s̄; ℓ1 bound: a start at rest only"),
+            "reference": {"law": design.reference_kind, "s_bar": float(s_bar),
+                          "s_bar_set_by": coverage["s_bar_set_by"] if cfg.s_bar is None else "certify.s_bar",
+                          "x_star_bound": None if x_star is None else float(x_star),
+                          "x_star_set_by": (coverage["x_star_set_by"] if cfg.s_bar is None else "certify.s_bar")
+                          if x_star is not None else None,
+                          "error_radius_sq": iss.info.get("error_radius_sq"),
+                          "covered": coverage["covered"], "not_covered": coverage["not_covered"]},
         },
         "full_order": {
             name: {"spectral_radius": float(sc.spectral_radius), "plant_share": float(sc.plant_share),
                    "controller_share": float(sc.controller_share), "states": int(sc.n_states),
-                   "residual": float(sc.residual), "verified": bool(sc.verified)}
-            for name, sc in (("design_model", rho_design), ("accurate_plant", rho_robot))
+                   "residual": float(sc.residual), "verified": bool(sc.verified), "method": method}
+            for name, sc, method in (("design_model", rho_design, "arpack"), ("accurate_plant", rho_robot, robot_method))
+        },
+        "other_models": {
+            om["name"]: {"source": om["source"], "content_hash": om["content_hash"], "dofs": chk.n_dofs,
+                         "frequencies_hz": [float(f) for f in chk.frequencies_hz],
+                         "spectral_radius": chk.spectral_radius, "stable": chk.stable, "method": chk.method,
+                         "scenarios": chk.scenarios}
+            for om, chk in checks
         },
         "eta_measured_on": eta_plant,
         "output_error_tracked_rel": float(bound.read("output_error/tracked_rel")),
@@ -149,16 +191,49 @@ def compute(ctx: StageContext) -> StageOutput:
         )
         reporter.info(f"certify: (35) {'proved' if iss.proved else 'NOT proved'} by {record['iss']['proof']}; "
                       f"normalisation {iss.normalisation}; {iss.reason}")
+        ref = record["iss"]["reference"]
+        if design.follows_model:
+            err = (ref["error_radius_sq"] or {}).get(iss.normalisation)
+            reporter.info(
+                f"certify: model-following loop: ‖e_t‖² ≤ {err:.4g} from (35) on the error loop; "
+                f"‖x_r*‖ ≤ {ref['x_star_bound']:.4g} (set by {ref['x_star_set_by']}), so "
+                f"‖x_r‖² ≤ {iss.radius_sq:.4g}; s̄ = {ref['s_bar']:.4g} N (set by {ref['s_bar_set_by']})"
+                if err is not None else "certify: model-following loop: (35) not proved")
+        else:
+            reporter.info(f"certify: s̄ = {ref['s_bar']:.4g} (set by {ref['s_bar_set_by']})")
+        if ref["not_covered"]:
+            reporter.info(f"certify: not covered (they leave the tension limits by design): "
+                          f"{', '.join(ref['not_covered'])}")
         reporter.table(
             "full-order closed loop",
-            ["plant", "states", "spectral radius", "plant share of the eigenvector"],
-            [[n.replace("_", " "), v["states"], f"{v['spectral_radius']:.5f}", f"{100 * v['plant_share']:.1f} %"]
+            ["plant", "method", "states", "spectral radius", "plant share of the eigenvector"],
+            [[n.replace("_", " "), {"modal": "exact ZOH, modal", "arpack": "ARPACK"}[v["method"]], v["states"],
+              f"{v['spectral_radius']:.5f}", f"{100 * v['plant_share']:.1f} %"]
              for n, v in record["full_order"].items()],
         )
+        if checks:
+            rows = []
+            for om, chk in checks:
+                sc_ = chk.scenarios
+                p2p = next((v for k, v in sc_.items() if v.get("settling_time") is not None), None)
+                push = next((v for v in sc_.values() if v.get("push_recovery_time") is not None
+                             or v.get("push_recovered") is False), None)
+                sine = sc_.get("sinusoid")
+                rows.append([om["name"], chk.n_dofs, f"{chk.frequencies_hz[0]:.3f}" if chk.frequencies_hz.size else "—",
+                             f"{chk.spectral_radius:.5f}", "stable" if chk.stable else "UNSTABLE",
+                             "—" if p2p is None else f"{p2p['settling_time']:.2f}",
+                             "—" if push is None else ("not recovered" if not push["push_recovered"]
+                                                       else f"{push['push_recovery_time']:.2f}"),
+                             "—" if not sine or not sine.get("amplitude") else
+                             f"{100 * sine['tip_rms_error'] / sine['amplitude']:.3g} %"])
+            reporter.table("the design on other models of the robot",
+                           ["model", "DOFs", "f₁ (Hz)", "spectral radius", "loop", "settling (s)",
+                            "push recovered (s)", "sine RMS"], rows)
         reporter.info(f"certify: output reconstruction error {100 * record['output_error_tracked_rel']:.3g} % (tracked) "
                       f"beside η (method.md §4); η measured on the {eta_plant} plant")
         if decision.certified_for_robot:
-            reporter.info("certify: CERTIFIED for the robot (accurate full-order plant)")
+            on = "".join(f", {om['name']}" for om, _ in checks)
+            reporter.info(f"certify: CERTIFIED for the robot (accurate full-order plant{on})")
         else:
             reporter.info(f"certify: NOT certified for the robot (level: {decision.level})")
             for why in decision.reasons:
@@ -168,6 +243,25 @@ def compute(ctx: StageContext) -> StageOutput:
         f"certify: not certified for the robot ({decision.level}): " + "; ".join(decision.reasons)
     )
     return StageOutput(payload=payload, summary=summary, side_files=[write_yaml, plot], failure=failure)
+
+
+def _robot_radius(design, mech, h, cfg, plant_cfg):
+    """The loop's spectral radius on the robot's plant: the exact modal plant when the damping
+    is Rayleigh (every eigenvalue; ``certify.spectral_method: auto``), else ARPACK on the
+    generalised-α plant. Returns the SpectralCheck and the method's name."""
+    from ..errors import InputError
+    from ..lmi.fullorder import full_order_spectral_radius, modal_spectral_radius
+    from ..model.modal_plant import ModalPlant
+    from ..simulate.plant import AccuratePlant
+
+    if cfg.spectral_method in ("auto", "modal"):
+        try:
+            return modal_spectral_radius(design, ModalPlant.from_mechanical(mech, h)), "modal"
+        except InputError:
+            if cfg.spectral_method == "modal":
+                raise
+    robot = AccuratePlant.from_mechanical(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
+    return full_order_spectral_radius(design, robot, mech.C_m, mech.C_t, k=cfg.arpack_k, tol=cfg.arpack_tol), "arpack"
 
 
 def _matrix(iss, name: str) -> np.ndarray:
@@ -198,7 +292,7 @@ register(
         help="ISS certificate (35) with its manifold, proved again, and the full-order loop's spectral radius on the robot.",
         sections=lambda config: ("plant", "certify", "simulate"),
         upstream=_upstream,
-        input_files=lambda config, base: [],
+        input_files=lambda config, base: _trajectory_files(config, base),
         compute=compute,
         outcome=outcome,
     )
