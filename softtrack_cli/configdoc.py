@@ -16,6 +16,8 @@ from .units import POINT_AND_DIRECTION, field_dimension
 
 
 def _type_name(annotation: Any) -> str:
+    if typing.get_origin(annotation) is list and _list_item_variants(annotation):
+        return "list[" + " | ".join(v.__name__ for v in _list_item_variants(annotation)) + "]"
     text = str(annotation).replace("typing.", "").replace("pathlib.", "").replace("softtrack_cli.config.", "")
     text = text.replace("<class '", "").replace("'>", "").replace("NoneType", "None")
     return text
@@ -42,6 +44,25 @@ def _list_item_model(annotation: Any) -> type[BaseModel] | None:
         if inner is not None:
             return inner
     return None
+
+
+def _list_item_variants(annotation: Any) -> list[type[BaseModel]]:
+    """The variants of a ``list[Union[...]]`` of section models tagged by ``kind``."""
+    if typing.get_origin(annotation) is list:
+        args = typing.get_args(annotation)
+        if not args:
+            return []
+        inner = args[0]
+        if typing.get_origin(inner) is typing.Annotated:
+            inner = typing.get_args(inner)[0]
+        models = [a for a in typing.get_args(inner) if isinstance(a, type) and issubclass(a, BaseModel)]
+        if len(models) > 1 and all("kind" in m.model_fields for m in models):
+            return models
+    return []
+
+
+def _kind(model: type[BaseModel]) -> str:
+    return typing.get_args(model.model_fields["kind"].annotation)[0]
 
 
 def _converts(field: Any) -> str:
@@ -72,6 +93,10 @@ def _rows(model: type[BaseModel], prefix: str) -> list[tuple[str, str, str, str,
             item = _list_item_model(field.annotation)
             if item is not None:
                 rows.extend(_rows(item, f"{path}[]"))
+            for variant in _list_item_variants(field.annotation):
+                doc = (variant.__doc__ or "").strip().splitlines()[0]
+                rows.append((f"{path}[kind: {_kind(variant)}]", variant.__name__, "(item)", "", doc))
+                rows.extend(r for r in _rows(variant, f"{path}[{_kind(variant)}]") if not r[0].endswith(".kind"))
     return rows
 
 
