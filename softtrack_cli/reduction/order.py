@@ -8,7 +8,12 @@ The smallest candidate order ``r`` whose reduced model
 2. has a relative H2 error (56) below ``h2_tol``;
 3. contains every lightly damped, visible mode up to ``nyquist_factor`` × the Nyquist
    frequency ``1/(2h)``: leaving the 15 Hz mode of the trunk out destabilised the robot
-   (spillover, §8).
+   (spillover, §8);
+4. is admissible for the design: its design model (the one the LMIs use, e.g. the
+   zero-order-hold one) is stable, and whatever else the caller's ``admissible`` check
+   asks (the decoupled reference model needs ``r`` a multiple of the tracked outputs). An
+   IRKA or BT projection can be unstable at one order and fine at the next (the trunk at
+   r = 24): such an order is skipped with its reason, and the next candidate is tried.
 
 Modes are the lowest eigenpairs of ``Kφ = ω²Mφ`` (shift-invert Lanczos), with damping ratio
 ``ζ = φᵀDφ / (2ω)`` (``ΦᵀMΦ = I``; exactly ``a_M/(2ω) + a_Kω/2`` for Rayleigh damping) and
@@ -106,6 +111,8 @@ class OrderRow:
         Why the reducer failed, if it did.
     info : dict
         The reducer's ``ReducedModel.info`` (convergence, ...).
+    inadmissible : str or None
+        Why the order cannot be used for the design although it may meet 1–3 (criterion 4).
     """
 
     r: int
@@ -116,6 +123,21 @@ class OrderRow:
     passes: bool
     error: str | None = None
     info: dict = field(default_factory=dict)
+    inadmissible: str | None = None
+
+    @property
+    def verdict(self) -> str:
+        """Why this order was taken or skipped, in words."""
+        if self.error:
+            return f"failed: {self.error}"
+        if self.inadmissible:
+            return f"skipped: {self.inadmissible}"
+        if self.passes:
+            return "passes"
+        why = []
+        if self.missing_modes_hz:
+            why.append("misses " + ", ".join(f"{f:.2f} Hz" for f in self.missing_modes_hz))
+        return "; ".join(why) if why else "H2 error or DC gain above tolerance"
 
 
 @dataclass(frozen=True)
@@ -229,6 +251,7 @@ def select_order(
     which: str = "all",
     stop_at_first: bool = False,
     full: ImpulseResponse | None = None,
+    admissible: Callable[[int, ReducedModel], str | None] | None = None,
     progress: Callable[[str, float], None] | None = None,
 ) -> OrderSelection:
     """The smallest candidate order meeting the DC-gain, H2 and mode criteria (method.md §3).
@@ -259,6 +282,9 @@ def select_order(
         Stop at the first passing order (otherwise the whole table is computed).
     full : ImpulseResponse or None
         Shared full impulse response for ``which``.
+    admissible : callable(r, ReducedModel) -> str or None, optional
+        Criterion 4 beyond the model's own stability: the reason the order cannot be used
+        (None: it can). Called only for orders that meet criteria 1–3.
     progress : callable(str, float) or None
 
     Returns
@@ -295,7 +321,16 @@ def select_order(
         dev = float(np.max(np.abs(sv[:k] - sv_full[:k]) / np.maximum(sv_full[:k], floor))) if k else np.inf
         miss = missing_modes(rm, required, pole_rtol)
         passes = bool(err <= h2_tol and dev <= dc_rtol and not miss)
-        rows.append(OrderRow(r, float(err), sv, dev, tuple(md.frequency_hz for md in miss), passes, None, dict(rm.info)))
+        why = None
+        if passes:
+            rho = float(np.max(np.abs(np.linalg.eigvals(rm.A)))) if rm.A.size else 0.0
+            if not rho < 1.0:
+                why = f"the reduced model is unstable (spectral radius {rho:.4g})"
+            elif admissible is not None:
+                why = admissible(r, rm)
+            passes = why is None
+        rows.append(OrderRow(r, float(err), sv, dev, tuple(md.frequency_hz for md in miss), passes, None,
+                             dict(rm.info), inadmissible=why))
         if passes and chosen is None:
             chosen = r
             if stop_at_first:

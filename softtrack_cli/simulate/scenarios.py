@@ -385,6 +385,56 @@ def linear_reach(G: np.ndarray, limits: ActuatorLimits, direction, tracked_names
     return float(np.sum(np.maximum(g * limits.u_min, g * limits.u_max)))
 
 
+#: The default scenarios' targets are this fraction of the quasi-static reach along each tip
+#: axis (:func:`robot_scaled_targets`): well inside the workspace, large enough to be seen.
+DEFAULT_REACH_FRACTION = 0.1
+#: The default push moves the tip statically by this multiple of the point-to-point target.
+DEFAULT_PUSH_FACTOR = 2.0
+
+
+def robot_scaled_targets(G: np.ndarray, limits: ActuatorLimits, tracked_names: Sequence[str],
+                         tip_compliance: np.ndarray | None = None, marker: str = "tip",
+                         fraction: float = DEFAULT_REACH_FRACTION) -> dict:
+    """Default scenario targets inside this robot's quasi-static reach.
+
+    The two tip axes with the largest reach (:func:`linear_reach`, both signs) get one target
+    each at ``fraction`` of it; the push target is the first one, and the push force the one
+    whose static deflection is :data:`DEFAULT_PUSH_FACTOR` times its size along the second
+    axis (``tip_compliance``: ``C_tip K⁻¹ C_tipᵀ``, m/N); the sine's amplitude is the first
+    target's size.
+
+    Returns
+    -------
+    dict with ``targets`` ((2, 3) m), ``push_target`` (3,), ``push_force`` (3,) N or None,
+    ``amplitude`` (m), ``axis`` ("x", "y" or "z"), ``reach`` ((3,) m per axis).
+    """
+    rows = tip_rows(tracked_names, marker)
+    reach = np.zeros(3)
+    for a, row in enumerate(rows):
+        if row is None:
+            continue
+        e = np.eye(3)[a]
+        reach[a] = min(linear_reach(G, limits, e, tracked_names, marker),
+                       linear_reach(G, limits, -e, tracked_names, marker))
+    if not np.any(reach > 0):
+        raise InputError("the robot cannot move its tip statically in either direction of any axis "
+                         "within the tension limits: no default scenario fits; give simulate's targets")
+    order = np.argsort(-reach)
+    first, second = int(order[0]), int(order[1]) if reach[order[1]] > 0 else int(order[0])
+    t1 = np.zeros(3)
+    t1[first] = fraction * reach[first]
+    t2 = np.zeros(3)
+    t2[second] = fraction * reach[second]
+    force = None
+    if tip_compliance is not None:
+        c = float(tip_compliance[second, second])
+        if c > 0:
+            force = np.zeros(3)
+            force[second] = DEFAULT_PUSH_FACTOR * float(np.linalg.norm(t1)) / c
+    return {"targets": np.array([t1, t2]), "push_target": t1, "push_force": force,
+            "amplitude": float(np.linalg.norm(t1)), "axis": "xyz"[first], "reach": reach}
+
+
 def beyond_workspace(tracked_names: Sequence[str], G: np.ndarray, limits: ActuatorLimits,
                      direction, h: float, *, factor: float = BEYOND_FACTOR, hold: float = 3.0,
                      lead: float = 0.2, marker: str = "tip",

@@ -159,6 +159,9 @@ def run_stage(
 def run_stage_for(stage_name: str, config: PipelineConfig, base_dir: Path, out: Path, *,
                   force: bool = False, reporter: Any) -> Path:
     """Run one stage of a loaded config into ``out`` (:func:`run_stage` without the file)."""
+    from ..preflight import check
+
+    check(config)  # what the config alone refuses, before anything is computed or written
     stage = STAGES[stage_name]
     upstream = {name: fresh_artifact(name, config, base_dir, out) for name in stage.upstream(config)}
     sections = provenance_sections(stage, config, base_dir)

@@ -108,6 +108,32 @@ def _reducer(method: str, system, section, design: str, coords: str | None = Non
     return modal_reducer(system, design=design, coordinates=coords, max_order=max(asked))
 
 
+def _admissibility(design_reducer) -> Callable[[int, Any], str | None]:
+    """Criterion 4 of the order (reduction/order.py): the design model at that order is stable
+    (continuous poles in the left half plane, sampled ones inside the unit circle). (The
+    decoupled reference model's ``r`` multiple of the tracked outputs is refused from the config
+    before any stage runs: softtrack_cli/preflight.py.)"""
+    from ..errors import DesignImpossibleError, NumericalError
+
+    def check(r: int, be_model) -> str | None:
+        if design_reducer is None:
+            return None
+        try:
+            dm = design_reducer(r)
+        except (DesignImpossibleError, NumericalError) as exc:
+            return f"no design model: {exc}"
+        rho = float(np.max(np.abs(np.linalg.eigvals(dm.A))))
+        if not rho < 1.0:
+            return f"its design model is unstable (spectral radius {rho:.4g})"
+        if dm.A_cont is not None:
+            re = float(np.max(np.real(np.linalg.eigvals(dm.A_cont))))
+            if not re < 0.0:
+                return f"its continuous model has a pole with real part {re:.4g} ≥ 0"
+        return None
+
+    return check
+
+
 def frequency_response(system, reduced_be, design_model, which: str, h: float, n_points: int,
                        reference=None) -> dict[str, np.ndarray]:
     """Singular values of the full and reduced transfer matrices on the unit circle.
@@ -214,22 +240,20 @@ def compute(ctx: StageContext) -> StageOutput:
         if section.order == "auto":
             from ..reduction.order import select_order
 
+            design_reducer = (reducer_be if section.design == "backward-euler" else _reducer(
+                section.method, system, section, section.design, irka_runs=irka_runs, full=full, pre=pre))
+            admissible = _admissibility(design_reducer)
             selection = select_order(
                 system, sorted(section.candidate_orders), reducer_be,
                 dc_rtol=section.dc_gain_rtol, h2_tol=section.h2_rtol, damping_threshold=section.light_damping,
                 nyquist_factor=section.nyquist_factor, pole_rtol=section.mode_rtol,
-                which=section.outputs, stop_at_first=True, full=full,
+                which=section.outputs, stop_at_first=True, full=full, admissible=admissible,
             )
             kept_modes = [m.frequency_hz for m in selection.required_modes]
             for row in selection.table:
-                if row.error:
-                    verdict = f"failed: {row.error}"
-                elif row.passes:
-                    verdict = "chosen"
-                elif row.missing_modes_hz:
-                    verdict = "misses " + ", ".join(f"{f:.2f} Hz" for f in row.missing_modes_hz)
-                else:
-                    verdict = "—"
+                verdict = "chosen" if row.passes else row.verdict
+                ctx.reporter.detail(f"reduce: r = {row.r}: H2 {100 * row.h2_error:.3g} %, DC "
+                                    f"{100 * row.dc_max_rel_deviation:.3g} %: {verdict}")
                 rows.append([row.r, f"{100 * row.h2_error:.3g} %", f"{100 * row.dc_max_rel_deviation:.3g} %", verdict])
             if selection.order is None:
                 tried = "; ".join(f"r = {row[0]}: H2 {row[1]}, DC {row[2]} {row[3]}" for row in rows)

@@ -121,11 +121,51 @@ def trajectory_scenarios(config: PipelineConfig, base_dir: Path, names, h: float
     return out
 
 
-def builtin_scenarios(config: PipelineConfig, names, h: float, G, limits, move_times: dict) -> list:
+def scaled_simulate_section(config: PipelineConfig, mech, G, limits):
+    """``simulate`` with the built-in scenarios the config leaves unset scaled to this robot.
+
+    A config that does not write ``point_to_point``, ``push`` or ``sinusoid`` gets targets at
+    a tenth of its quasi-static reach (simulate/scenarios.py ``robot_scaled_targets``), not the
+    trunk's 5 mm: a robot whose reach is elsewhere never starts with unreachable targets.
+    """
+    from ..simulate.closed_loop import point_load
+    from ..simulate.scenarios import robot_scaled_targets
+
+    cfg = config.simulate
+    unset = {"point_to_point", "push", "sinusoid"} - set(cfg.model_fields_set)
+    unset = {k for k in unset if getattr(cfg, k) is not None}
+    if not unset:
+        return cfg, None
+    compliance = None
+    try:
+        from ..model.linsolve import factorize
+        import scipy.sparse as sp
+
+        Lf = point_load(mech)
+        fac = factorize(sp.csc_matrix(mech.K), spd=True)
+        compliance = np.asarray(Lf.T @ np.asarray(fac.solve(Lf.toarray())).reshape(mech.n, 3))
+    except InputError:
+        pass
+    scale = robot_scaled_targets(G, limits, list(mech.tracked_names), compliance)
+    updates = {}
+    if "point_to_point" in unset:
+        updates["point_to_point"] = cfg.point_to_point.model_copy(update={"targets": [tuple(t) for t in scale["targets"]]})
+    if "push" in unset:
+        upd = {"target": tuple(scale["push_target"])}
+        if scale["push_force"] is not None:
+            upd["force"] = tuple(scale["push_force"])
+        updates["push"] = cfg.push.model_copy(update=upd)
+    if "sinusoid" in unset:
+        updates["sinusoid"] = cfg.sinusoid.model_copy(update={"amplitude": scale["amplitude"], "axis": scale["axis"]})
+    return cfg.model_copy(update=updates), scale
+
+
+def builtin_scenarios(config: PipelineConfig, names, h: float, G, limits, move_times: dict,
+                      section=None) -> list:
     """The built-in scenarios (point to point, push, sinusoid, beyond the workspace)."""
     from ..simulate.scenarios import beyond_workspace, point_to_point, push_on_target, sinusoid
 
-    cfg = config.simulate
+    cfg = config.simulate if section is None else section
     out = []
     try:
         if cfg.point_to_point is not None:
@@ -200,7 +240,7 @@ def shaped_scenarios(config: PipelineConfig, base_dir: Path, mech, design, limit
     from ..simulate.scenarios import (internal_rows, point_to_point, push_on_target,
                                       reference_input, reference_kind, shape_reference)
 
-    cfg = config.simulate
+    cfg, _ = scaled_simulate_section(config, mech, G, limits)
     h = float(design.reduced.h)
     names = list(mech.tracked_names)
     kind = reference_kind(design)
@@ -228,7 +268,7 @@ def shaped_scenarios(config: PipelineConfig, base_dir: Path, mech, design, limit
                 except InputError as exc:
                     raise config_error(f"simulate -> {key.replace('-', '_')} -> move_time", str(exc)) from None
         move_times[key] = mt
-    scenarios = builtin_scenarios(config, names, h, G, limits, move_times)
+    scenarios = builtin_scenarios(config, names, h, G, limits, move_times, section=cfg)
     scenarios += trajectory_scenarios(config, base_dir, names, h)
     out = []
     for sc in scenarios:

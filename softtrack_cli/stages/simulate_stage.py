@@ -16,6 +16,11 @@ from ..config import PipelineConfig
 from . import Stage, StageContext, StageOutput, config_error, register
 
 
+#: A scenario that saturates a cable more than this fraction of the time is warned about
+#: (most of the time: the targets or speed ask more than the cables give).
+SATURATION_WARNING = 0.5
+
+
 def _trajectory_files(config: PipelineConfig, base_dir: Path) -> list[Path]:
     from .scenario_setup import trajectory_files
 
@@ -101,6 +106,7 @@ def compute(ctx: StageContext) -> StageOutput:
             m = scenario_metrics(res, sc.wanted, names, push=sc.push, manifold_radius_sq=cfg.manifold_radius_sq,
                                  judged_from=sc.start)
             entry = {"closed_loop": m.to_dict(), "amplitude": sc.amplitude, "kind": sc.kind,
+                     "allow_saturation": bool(sc.allow_saturation),
                      "shaping": None if item.shaped is None else {
                          "method": item.shaped.method, "exact": bool(item.shaped.exact),
                          "preview_samples": int(item.shaped.preview), "residual": float(item.shaped.residual),
@@ -183,8 +189,13 @@ def compute(ctx: StageContext) -> StageOutput:
                     f"(to {1e3 * push['recovery_tolerance']:.3f} mm)"
                 )
             cl = entry["closed_loop"]
+            sat = float(np.max(cl["saturation_fraction"]))
             reporter.info(f"simulate: {name}: max |u| {float(cl['max_abs_u']):.3f} N, saturated "
-                          f"{100 * np.max(cl['saturation_fraction']):.1f} % of the time (worst cable)")
+                          f"{100 * sat:.1f} % of the time (worst cable)")
+            if sat > SATURATION_WARNING and not entry.get("allow_saturation"):
+                reporter.warn(f"simulate: {name} saturates {100 * sat:.0f} % of the time: its targets or "
+                              "speed ask more than the cables give on this plant; move them inside the "
+                              "workspace or slow the trajectory")
 
     payload = {"scenarios": series, "h": float(h), "plant": cfg.plant, "tracked_names": names}
     if cfg.fast:
