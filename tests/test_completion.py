@@ -173,27 +173,14 @@ def _trunk8_config(tmp_path: Path, **sections) -> Path:
 
 
 @pytest.mark.slow
-def test_eight_cable_trunk_tracking_the_tip_alone_is_certified_with_the_plant_reference(tmp_path, capsys):
-    """The whole pipeline on the trunk with eight cables, tracking tip.x, tip.y, tip.z only
-    (five internal rows added): certified for the robot with the plant reference model
-    (measured: r = 20, η = 0.23, manifold 65 % of c, full-order spectral radius 0.935)."""
-    config = _trunk8_config(tmp_path, controller={"reference": "plant"})
-    code, stdout, err = run_cli(capsys, "run", str(config), "--out", str(tmp_path / "out"))
-    assert code == 0, err + stdout
-    assert "added 5 internal combinations" in stdout
-    cert = open_artifact(tmp_path / "out" / "certificate.h5", "certify")
-    assert cert.read("certified_for_robot")
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "with the default design keys the decoupled reference model needs r to be a multiple of p_t = 8, and "
-    "reduce's automatic order is 20 (synth-controller exits 3); forced r = 16 misses the 14 Hz pair "
-    "(η = 0.39, manifold 210 % of c, not certified); r = 24 gives an unstable reduced model (IRKA and BT)"
-))
 def test_eight_cable_trunk_tracking_the_tip_alone_is_certified_with_the_defaults(tmp_path, capsys):
+    """The whole pipeline on the trunk with eight cables, tracking tip.x, tip.y, tip.z only
+    (five internal rows added), with no design key: the model-following law has no condition on
+    the order (the decoupled reference model needed r a multiple of 8), and the design is
+    certified for the robot."""
     config = _trunk8_config(tmp_path)
     code, stdout, err = run_cli(capsys, "run", str(config), "--out", str(tmp_path / "out"))
     assert code == 0, err + stdout
+    assert "added 5 internal combinations" in stdout
     cert = open_artifact(tmp_path / "out" / "certificate.h5", "certify")
     assert cert.read("certified_for_robot")
