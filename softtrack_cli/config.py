@@ -24,6 +24,7 @@ from pydantic import (
 )
 
 from .errors import ConfigError
+from .fem.elements import DEFAULT_ELEMENT
 
 Vec3 = tuple[float, float, float]
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -273,7 +274,14 @@ class AssembleSection(_Section):
     scheme: Literal["exact", "paper-eq55"] = Field(
         "exact", description="exact backward Euler, or the paper's (55) without damping force"
     )
-    mass: Literal["consistent", "lumped"] = Field("consistent", description="mass matrix (lumped: row sums)")
+    mass: Literal["consistent", "lumped"] = Field(
+        "consistent", description="mass matrix (lumped: row sums for P1, HRZ-scaled diagonal for P2, both positive)"
+    )
+    element: Literal["P1", "P2"] = Field(
+        DEFAULT_ELEMENT,
+        description="tetrahedra: P1 (4 nodes, linear) or P2 (10 nodes, quadratic, curved on the trunk's "
+        "surface; method.md §2b)",
+    )
     cable_outputs: bool = Field(True, description="add a cable-displacement row per cable")
     measured: list[OutputRow] = Field(min_length=1, description="measured output rows")
     tracked: list[OutputRow] = Field(min_length=1, description="tracked output rows")
@@ -286,6 +294,8 @@ class AssembleSection(_Section):
     def _files_given(self) -> "AssembleSection":
         if self.source == "files" and self.files is None:
             raise ValueError("source 'files' needs a 'files' section")
+        if self.source == "files" and self.element != DEFAULT_ELEMENT:
+            raise ValueError("'element' chooses the tetrahedra assembled from a mesh; source 'files' brings its own matrices")
         return self
 
 

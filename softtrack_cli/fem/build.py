@@ -2,8 +2,8 @@
 
 Builds, on the free DOFs (method.md §2, the linearisation (50) of (42)):
 
-- ``K``: P1 linear elasticity (:mod:`.elasticity`);
-- ``M``: consistent or lumped mass (:mod:`.mass`);
+- ``K``: P1 linear elasticity (:mod:`.elasticity`), or P2 (:mod:`.p2`, method.md §2b);
+- ``M``: consistent or lumped mass (:mod:`.mass`; P2: :mod:`.p2`, HRZ lumping);
 - ``D = a_M M + a_K K``: Rayleigh damping;
 - ``H``: the cable matrix (:mod:`.cables`);
 - ``C_m``, ``C_t``: measured and tracked outputs from named rows (:mod:`.outputs`).
@@ -32,7 +32,9 @@ from .elasticity import (
     restrict,
     shape_gradients,
 )
+from .elements import DEFAULT_ELEMENT, ELEMENTS
 from .mass import assemble_mass, rayleigh_damping
+from .p2 import QuadraticTets, assemble_mass_p2, assemble_stiffness_p2, body_quadratic_tets, element_volumes_p2
 from .outputs import OutputCombination, base_output_rows, build_output_matrix
 
 Progress = Callable[[str, float], None]
@@ -51,6 +53,9 @@ class Structure:
     n_nodes : int
     volume : float, m³
     lumped_mass : bool
+    element : {"P1", "P2"}
+    interpolation : QuadraticTets or None
+        For P2: the 10-node mesh (``free_dofs`` index its nodes, vertices first); None for P1.
     """
 
     K: sp.csr_matrix
@@ -59,6 +64,8 @@ class Structure:
     n_nodes: int
     volume: float
     lumped_mass: bool
+    element: str = "P1"
+    interpolation: QuadraticTets | None = None
 
 
 def _sub(progress: Progress | None, lo: float, hi: float) -> Progress | None:
@@ -74,9 +81,10 @@ def assemble_structure(
     poisson_ratio: float,
     density: float,
     lumped_mass: bool = False,
+    element: str = DEFAULT_ELEMENT,
     progress: Progress | None = None,
 ) -> Structure:
-    """Assemble ``K`` and ``M`` and eliminate the fixed nodes (method.md §2).
+    """Assemble ``K`` and ``M`` and eliminate the fixed nodes (method.md §2, §2b).
 
     Parameters
     ----------
@@ -86,7 +94,11 @@ def assemble_structure(
         In (-1, 0.5).
     density : float, kg/m³
     lumped_mass : bool
-        Row-sum lumped mass instead of the consistent one.
+        Lumped mass instead of the consistent one (row sums for P1, HRZ for P2).
+    element : {"P1", "P2"}
+        Linear or quadratic tetrahedra. P2 uses the body's mid-edge nodes
+        (``mesh.mid_edge``, on the known surface), or straight midpoints when it has none;
+        its fixed nodes are the fixed vertices and the fixed mid-edge nodes.
     progress : callable, optional
         ``progress(message, fraction)``.
 
@@ -114,9 +126,24 @@ def assemble_structure(
             f"mesh: {int((~used).sum())} nodes belong to no tetrahedron (first: {int(np.flatnonzero(~used)[0])}); "
             "M would be singular"
         )
+    if element not in ELEMENTS:
+        raise ValueError(f"element must be one of {ELEMENTS}, got {element!r}")
     if progress is not None:
         progress("element geometry", 0.0)
     gradients = shape_gradients(nodes, tets)
+    if element == "P2":
+        qt = body_quadratic_tets(mesh)
+        pattern = block_pattern(qt.tets, qt.n_nodes)
+        K_full = assemble_stiffness_p2(
+            qt, young_modulus, poisson_ratio, pattern=pattern, progress=_sub(progress, 0.05, 0.65)
+        )
+        M_full = assemble_mass_p2(qt, density, lumped=lumped_mass, pattern=pattern, progress=_sub(progress, 0.65, 0.9))
+        free = free_dofs_from_fixed_nodes(qt.n_nodes, qt.fixed_nodes)
+        K, M = restrict(K_full, free), restrict(M_full, free)
+        if progress is not None:
+            progress("eliminated fixed DOFs", 1.0)
+        volume = float(element_volumes_p2(qt).sum())
+        return Structure(K, M, free, qt.n_nodes, volume, lumped_mass, "P2", qt)
     pattern = block_pattern(tets, len(nodes))
     K_full = assemble_stiffness(
         nodes, tets, young_modulus, poisson_ratio, pattern=pattern, gradients=gradients,
@@ -217,9 +244,9 @@ def model_from_structure(
         For inconsistent tensions or negative damping coefficients.
     """
     free = structure.free_dofs
-    H, cable_names, _ = cable_matrix(mesh, free)
+    H, cable_names, _ = cable_matrix(mesh, free, structure.interpolation)
     lam0, lo, hi = cable_tensions(pretension, tension_min, tension_max, cable_names)
-    rows = base_output_rows(mesh, H, cable_names, free)
+    rows = base_output_rows(mesh, H, cable_names, free, structure.interpolation)
     C_m, measured_names = build_output_matrix(measured, rows, context="measured")
     C_t, tracked_names = build_output_matrix(tracked, rows, context="tracked")
     D = rayleigh_damping(structure.M, structure.K, rayleigh_mass, rayleigh_stiffness)
@@ -257,6 +284,7 @@ def build_mechanical_model(
     pretension: float | Sequence[float],
     tension_min: float | Sequence[float],
     tension_max: float | Sequence[float],
+    element: str = DEFAULT_ELEMENT,
     progress: Progress | None = None,
 ) -> MechanicalModel:
     """Assemble the large-scale linear model of method.md §2 from a mesh.
@@ -276,6 +304,7 @@ def build_mechanical_model(
     lumped_mass : bool
     measured, tracked : sequence of str or OutputCombination
     pretension, tension_min, tension_max : float or (m,) float, N
+    element : {"P1", "P2"}
     progress : callable, optional
 
     Returns
@@ -288,6 +317,7 @@ def build_mechanical_model(
         poisson_ratio=poisson_ratio,
         density=density,
         lumped_mass=lumped_mass,
+        element=element,
         progress=_sub(progress, 0.0, 0.9),
     )
     model = model_from_structure(

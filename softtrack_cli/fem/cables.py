@@ -12,11 +12,17 @@ so row ``i`` of ``H`` is ``−∂L/∂q``: the attached point ``p_j`` contribute
 ``−(t_{j−1} − t_j)`` (``t_k`` := 0 at the cable's end) spread on its tetrahedron's nodes by
 ``β_j``. ``f = Hᵀ λ`` is the force of tension ``λ`` on the nodes and does work
 ``fᵀ dq = λ δ``: a pulled cable (``λ > 0``) shortens.
+
+With quadratic elements (method.md §2b) the attached points move with the element's ten
+nodes, ``dp_j = Σ_i N_i(ξ_j) dq_{node i}``: pass an ``interpolation``
+(:class:`softtrack_cli.fem.p2.QuadraticTets`) whose ``point_weights(tet_index, β)`` gives
+the nodes and weights of a point from its element and barycentric coordinates.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import scipy.sparse as sp
@@ -32,6 +38,26 @@ MIN_RELATIVE_SEGMENT = 1e-9
 #: Largest |entry| of a row of H restricted to the free DOFs, relative to the row before
 #: restriction, below which the cable is declared to act on fixed nodes only.
 MIN_FREE_ROW_FRACTION = 1e-12
+
+
+class PointInterpolation(Protocol):
+    """How a displacement field moves a point of the body (P1 is the default, inline)."""
+
+    @property
+    def n_nodes(self) -> int:
+        """Number of nodes of the field."""
+
+    def point_weights(self, tet_index: np.ndarray, barycentric: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(nodes (k, l) int, weights (k, l) float)`` of points given by element and β."""
+
+
+def point_weights(
+    tets: np.ndarray, tet_index: np.ndarray, barycentric: np.ndarray, interpolation: PointInterpolation | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes and weights that move located points: barycentric (P1) or an interpolation's."""
+    if interpolation is None:
+        return np.asarray(tets)[tet_index], np.asarray(barycentric, dtype=float)
+    return interpolation.point_weights(tet_index, barycentric)
 
 
 @dataclass(frozen=True)
@@ -94,7 +120,11 @@ def attach_cable(nodes: np.ndarray, tets: np.ndarray, cable: Cable) -> AttachedC
 
 
 def cable_length(
-    nodes: np.ndarray, tets: np.ndarray, cable: AttachedCable, displacement: np.ndarray | None = None
+    nodes: np.ndarray,
+    tets: np.ndarray,
+    cable: AttachedCable,
+    displacement: np.ndarray | None = None,
+    interpolation: PointInterpolation | None = None,
 ) -> float:
     """Length of a cable whose attached points follow a displacement field.
 
@@ -106,6 +136,8 @@ def cable_length(
     displacement : (3N,) float, m, optional
         Nodal displacements ``q`` (DOF ``3 * node + axis``); attached points move by
         barycentric interpolation, the pulling point stays.
+    interpolation : PointInterpolation, optional
+        For a field on other nodes than the vertices (P2: ``3 n_nodes`` DOFs).
 
     Returns
     -------
@@ -115,11 +147,14 @@ def cable_length(
     pts = cable.points.copy()
     if displacement is not None:
         u = np.asarray(displacement, dtype=float).reshape(-1, 3)
-        pts[1:] += np.einsum("ka,kai->ki", cable.barycentric, u[tets[cable.tet_index]])
+        node, w = point_weights(tets, cable.tet_index, cable.barycentric, interpolation)
+        pts[1:] += np.einsum("ka,kai->ki", w, u[node])
     return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
 
 
-def cable_row(tets: np.ndarray, cable: AttachedCable, n_nodes: int) -> sp.csr_matrix:
+def cable_row(
+    tets: np.ndarray, cable: AttachedCable, n_nodes: int, interpolation: PointInterpolation | None = None
+) -> sp.csr_matrix:
     """Row of ``H`` of one cable over all DOFs (before eliminating fixed ones).
 
     Parameters
@@ -127,6 +162,8 @@ def cable_row(tets: np.ndarray, cable: AttachedCable, n_nodes: int) -> sp.csr_ma
     tets : (E, 4) int
     cable : AttachedCable
     n_nodes : int
+    interpolation : PointInterpolation, optional
+        P2 attachment (default P1, barycentric).
 
     Returns
     -------
@@ -137,8 +174,8 @@ def cable_row(tets: np.ndarray, cable: AttachedCable, n_nodes: int) -> sp.csr_ma
     tangents = seg / np.linalg.norm(seg, axis=1, keepdims=True)  # (k, 3): t_0 .. t_{k-1}
     outgoing = np.vstack([tangents[1:], np.zeros((1, 3))])  # t_j for attached point j = 1..k
     dL_dp = tangents - outgoing  # ∂L/∂p_j = t_{j-1} - t_j, (k, 3)
-    coeff = -cable.barycentric[:, :, None] * dL_dp[:, None, :]  # (k, 4, 3)
-    node = tets[cable.tet_index]  # (k, 4)
+    node, w = point_weights(tets, cable.tet_index, cable.barycentric, interpolation)  # (k, l)
+    coeff = -w[:, :, None] * dL_dp[:, None, :]  # (k, l, 3)
     cols = (3 * node[:, :, None] + np.arange(3)[None, None, :]).ravel()
     row = sp.coo_matrix(
         (coeff.ravel(), (np.zeros(cols.size, dtype=np.int64), cols)), shape=(1, 3 * n_nodes)
@@ -148,7 +185,7 @@ def cable_row(tets: np.ndarray, cable: AttachedCable, n_nodes: int) -> sp.csr_ma
 
 
 def cable_matrix(
-    mesh: BodyMesh, free_dofs: np.ndarray
+    mesh: BodyMesh, free_dofs: np.ndarray, interpolation: PointInterpolation | None = None
 ) -> tuple[sp.csr_matrix, tuple[str, ...], tuple[AttachedCable, ...]]:
     """The cable matrix ``H`` on the free DOFs (method.md §2).
 
@@ -158,6 +195,8 @@ def cable_matrix(
         With at least one cable.
     free_dofs : (n,) int
         Indices ``3 * node + axis`` of the free DOFs.
+    interpolation : PointInterpolation, optional
+        P2 attachment; ``free_dofs`` then index its nodes.
 
     Returns
     -------
@@ -181,9 +220,9 @@ def cable_matrix(
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise InputError(f"mesh: duplicate cable names {dup}")
-    n_nodes = len(mesh.nodes)
+    n_nodes = len(mesh.nodes) if interpolation is None else interpolation.n_nodes
     attached = tuple(attach_cable(mesh.nodes, mesh.tets, c) for c in mesh.cables)
-    full = sp.vstack([cable_row(mesh.tets, c, n_nodes) for c in attached]).tocsr()
+    full = sp.vstack([cable_row(mesh.tets, c, n_nodes, interpolation) for c in attached]).tocsr()
     H = full[:, np.asarray(free_dofs)].tocsr()
     H.sort_indices()
     full_norm = abs(full).max(axis=1).toarray().ravel()

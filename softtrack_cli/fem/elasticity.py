@@ -107,7 +107,7 @@ def shape_gradients(nodes: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np
 
 @dataclass(frozen=True)
 class BlockPattern:
-    """The node-pair sparsity pattern of a P1 mesh, shared by ``K`` and ``M``.
+    """The node-pair sparsity pattern of a mesh, shared by ``K`` and ``M``.
 
     Attributes
     ----------
@@ -116,8 +116,9 @@ class BlockPattern:
         Block-row pointers (CSR at the node level).
     indices : (nnzb,) int32
         Block-column indices, sorted within each row.
-    positions : (E, 16) int64
-        ``positions[e, 4 a + b]`` is the index of the block (tets[e, a], tets[e, b]).
+    positions : (E, k²) int64
+        ``positions[e, k a + b]`` is the index of the block (tets[e, a], tets[e, b]), for
+        elements of ``k`` nodes (4 for P1, 10 for P2).
     """
 
     n_nodes: int
@@ -136,7 +137,8 @@ def block_pattern(tets: np.ndarray, n_nodes: int) -> BlockPattern:
 
     Parameters
     ----------
-    tets : (E, 4) int
+    tets : (E, k) int
+        ``k`` nodes per element (4 for P1, 10 for P2).
     n_nodes : int
 
     Returns
@@ -144,15 +146,16 @@ def block_pattern(tets: np.ndarray, n_nodes: int) -> BlockPattern:
     BlockPattern
     """
     tets = np.asarray(tets, dtype=np.int64)
-    rows = np.repeat(tets, 4, axis=1).ravel()  # a-major: (a, b) -> 4 a + b
-    cols = np.tile(tets, (1, 4)).ravel()
+    k = tets.shape[1]
+    rows = np.repeat(tets, k, axis=1).ravel()  # a-major: (a, b) -> k a + b
+    cols = np.tile(tets, (1, k)).ravel()
     keys = rows * n_nodes + cols
     unique, inverse = np.unique(keys, return_inverse=True)
     block_rows = unique // n_nodes
     indices = (unique % n_nodes).astype(np.int32)
     indptr = np.zeros(n_nodes + 1, dtype=np.int64)
     np.cumsum(np.bincount(block_rows, minlength=n_nodes), out=indptr[1:])
-    return BlockPattern(n_nodes, indptr, indices, inverse.reshape(len(tets), 16))
+    return BlockPattern(n_nodes, indptr, indices, inverse.reshape(len(tets), k * k))
 
 
 def assemble_blocks(
@@ -162,6 +165,7 @@ def assemble_blocks(
     *,
     progress: Progress | None = None,
     label: str = "assembling",
+    chunk_size: int = ASSEMBLY_CHUNK,
 ) -> sp.csr_matrix:
     """Accumulate element 3×3 blocks into the global matrix.
 
@@ -169,13 +173,15 @@ def assemble_blocks(
     ----------
     pattern : BlockPattern
     block_values : callable
-        ``block_values(chunk)`` returns ``(c, 16, 3, 3)`` float: the blocks of the elements
-        ``chunk`` (a slice), local pair ``(a, b)`` at index ``4 a + b``.
+        ``block_values(chunk)`` returns ``(c, k², 3, 3)`` float: the blocks of the elements
+        ``chunk`` (a slice), local pair ``(a, b)`` at index ``k a + b``.
     n_elements : int
     progress : callable, optional
         ``progress(message, fraction)``.
     label : str
         Message passed to ``progress``.
+    chunk_size : int
+        Elements per chunk (fewer for elements with more nodes, to bound memory).
 
     Returns
     -------
@@ -184,8 +190,8 @@ def assemble_blocks(
     """
     nnzb = pattern.nnz_blocks
     data = np.zeros((9, nnzb))
-    for start in range(0, n_elements, ASSEMBLY_CHUNK):
-        chunk = slice(start, min(start + ASSEMBLY_CHUNK, n_elements))
+    for start in range(0, n_elements, chunk_size):
+        chunk = slice(start, min(start + chunk_size, n_elements))
         values = block_values(chunk).reshape(-1, 9)
         pos = pattern.positions[chunk].ravel()
         for comp in range(9):

@@ -29,6 +29,7 @@ import scipy.sparse as sp
 from ..errors import InputError
 from ..mesh.locate import locate_points
 from ..mesh.types import BodyMesh
+from .cables import point_weights
 
 #: Axis suffixes of marker rows.
 AXES = ("x", "y", "z")
@@ -172,13 +173,16 @@ def parse_combination(text: str, index: int | None = None) -> OutputCombination:
     return OutputCombination(m.group("name"), tuple(terms))
 
 
-def marker_rows(mesh: BodyMesh, free_dofs: np.ndarray) -> OutputRows:
-    """Displacement rows of every marker, by barycentric interpolation.
+def marker_rows(mesh: BodyMesh, free_dofs: np.ndarray, interpolation=None) -> OutputRows:
+    """Displacement rows of every marker, by barycentric interpolation (P1) or through the
+    P2 shape functions (``interpolation``: :class:`softtrack_cli.fem.p2.QuadraticTets`).
 
     Parameters
     ----------
     mesh : BodyMesh
     free_dofs : (n,) int
+    interpolation : PointInterpolation, optional
+        See :mod:`.cables`; ``free_dofs`` then index its nodes.
 
     Returns
     -------
@@ -193,18 +197,18 @@ def marker_rows(mesh: BodyMesh, free_dofs: np.ndarray) -> OutputRows:
     names = [mk.name for mk in mesh.markers]
     if len(set(names)) != len(names):
         raise InputError(f"mesh: duplicate marker names {sorted({n for n in names if names.count(n) > 1})}")
-    n_nodes = len(mesh.nodes)
+    n_nodes = len(mesh.nodes) if interpolation is None else interpolation.n_nodes
     if not mesh.markers:
         return OutputRows(sp.csr_matrix((0, len(free_dofs))), (), ())
     points = np.vstack([np.asarray(mk.point, dtype=float).reshape(1, 3) for mk in mesh.markers])
     rows_out, cols_out, vals_out = [], [], []
     for k, mk in enumerate(mesh.markers):
         tet, bary = locate_points(mesh.nodes, mesh.tets, points[k : k + 1], label=f"marker '{mk.name}'")
-        node = mesh.tets[tet[0]]
+        node, w = point_weights(mesh.tets, tet, bary, interpolation)
         for axis in range(3):
-            rows_out.append(np.full(4, 3 * k + axis))
-            cols_out.append(3 * node + axis)
-            vals_out.append(bary[0])
+            rows_out.append(np.full(node.shape[1], 3 * k + axis))
+            cols_out.append(3 * node[0] + axis)
+            vals_out.append(w[0])
     full = sp.coo_matrix(
         (np.concatenate(vals_out), (np.concatenate(rows_out), np.concatenate(cols_out))),
         shape=(3 * len(mesh.markers), 3 * n_nodes),
@@ -215,7 +219,7 @@ def marker_rows(mesh: BodyMesh, free_dofs: np.ndarray) -> OutputRows:
 
 
 def base_output_rows(
-    mesh: BodyMesh, H: sp.spmatrix, cable_names: Sequence[str], free_dofs: np.ndarray
+    mesh: BodyMesh, H: sp.spmatrix, cable_names: Sequence[str], free_dofs: np.ndarray, interpolation=None
 ) -> OutputRows:
     """All base rows: marker displacements, then cable shortenings.
 
@@ -226,6 +230,8 @@ def base_output_rows(
         Cable matrix on the free DOFs.
     cable_names : sequence of str
     free_dofs : (n,) int
+    interpolation : PointInterpolation, optional
+        P2 attachment of the markers (see :func:`marker_rows`).
 
     Returns
     -------
@@ -236,7 +242,7 @@ def base_output_rows(
     InputError
         If a cable and a marker row share a name.
     """
-    markers = marker_rows(mesh, free_dofs)
+    markers = marker_rows(mesh, free_dofs, interpolation)
     clash = set(markers.names) & set(cable_names)
     if clash:
         raise InputError(f"mesh: names used by both a cable and a marker row: {sorted(clash)}")

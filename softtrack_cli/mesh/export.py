@@ -9,6 +9,11 @@ Two files per body:
   cell data ``cable`` = cable index, point data ``kind`` = 0 pulling point, 1 attached
   point, 2 marker) and each marker as a ``vertex`` cell (``cable`` = −1).
 
+The quadratic (P2) body, :func:`body_to_meshio_quadratic`, is written as ``tetra10`` cells
+(VTK_QUADRATIC_TETRA: the four vertices, then the nodes on the edges 01, 12, 02, 03, 13, 23),
+with the mid-edge nodes where ``mesh`` placed them (on the trunk's frustum), so ParaView
+draws the curved surface; point data ``fixed`` covers the mid-edge nodes too.
+
 Writes are atomic: the file is written to a temporary name in the target folder, then moved
 over the target with ``os.replace``, so a reader never sees a half-written file.
 """
@@ -82,6 +87,40 @@ def body_to_meshio(body: BodyMesh, point_data: Mapping[str, np.ndarray] | None =
             "min_dihedral_deg": [q["min_dihedral_deg"]],
             "radius_ratio": [q["radius_ratio"]],
         },
+    )
+
+
+def body_to_meshio_quadratic(body: BodyMesh, point_data: Mapping[str, np.ndarray] | None = None):
+    """The volume mesh of a body as 10-node tetrahedra (meshio ``tetra10``).
+
+    Parameters
+    ----------
+    body : BodyMesh
+        Its ``mid_edge`` nodes are used (straight midpoints when it has none).
+    point_data : mapping of str -> (N + Ne,) or (N + Ne, c) array, optional
+        Extra nodal fields on the vertices then the mid-edge nodes (e.g. a P2 displacement).
+
+    Returns
+    -------
+    meshio.Mesh
+        Points: the vertices then the mid-edge nodes; cell data ``curved`` (1 for elements
+        with a mid-edge node off its edge's midpoint).
+    """
+    import meshio
+
+    from ..fem.p2 import body_quadratic_tets
+
+    qt = body_quadratic_tets(body)
+    fixed = np.zeros(qt.n_nodes, dtype=np.int8)
+    fixed[qt.fixed_nodes] = 1
+    data = {"fixed": fixed}
+    for name, values in (point_data or {}).items():
+        v = np.asarray(values)
+        if v.shape[0] != qt.n_nodes:
+            raise InputError(f"point data '{name}' has {v.shape[0]} rows, the P2 mesh {qt.n_nodes} nodes")
+        data[name] = v
+    return meshio.Mesh(
+        qt.nodes, [("tetra10", qt.tets)], point_data=data, cell_data={"curved": [qt.curved.astype(np.int8)]}
     )
 
 

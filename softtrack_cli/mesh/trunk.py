@@ -24,6 +24,10 @@ and ``n_axial`` (layers − 1). The default (3, 6, 41) gives 1554 nodes and 6642
 
 Nodes per layer: ``1 + n_sectors · n_radial (n_radial + 1) / 2``; nodes:
 ``(n_axial + 1)`` times that; tetrahedra: ``3 · n_axial · n_sectors · n_radial²``.
+
+Quadratic elements: the generator knows its exact lateral surface (:class:`Frustum`), so the
+mid-edge nodes of the edges on it are placed on the frustum, not on the chords
+(:mod:`.quadratic`).
 """
 
 from __future__ import annotations
@@ -134,6 +138,36 @@ class TrunkParams:
         r0 = 0.5 * self.base_diameter
         r1 = 0.5 * self.tip_diameter
         return r0 + (r1 - r0) * np.asarray(z, dtype=float) / self.length
+
+
+@dataclass(frozen=True)
+class Frustum:
+    """The trunk's lateral surface ``r = R(z)``, ``0 ≤ z ≤ length`` (a :class:`.quadratic.Surface`).
+
+    Attributes
+    ----------
+    params : TrunkParams
+    """
+
+    params: TrunkParams
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Radial distance ``|r − R(z)|`` (m) of points (k, 3) to the surface; ``inf`` beyond
+        the ends (the end discs are flat)."""
+        p = np.asarray(points, dtype=float)
+        z = p[:, 2]
+        d = np.abs(np.hypot(p[:, 0], p[:, 1]) - self.params.radius_at(z))
+        tol = 1e-12 * self.params.length
+        return np.where((z >= -tol) & (z <= self.params.length + tol), d, np.inf)
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Points (k, 3) moved radially onto the surface at their own height, m."""
+        p = np.array(points, dtype=float)
+        r = np.hypot(p[:, 0], p[:, 1])
+        if np.any(r <= 0):
+            raise ValueError("a point on the trunk's axis has no radial projection onto its surface")
+        p[:, :2] *= (self.params.radius_at(p[:, 2]) / r)[:, None]
+        return p
 
 
 def _disk(n_radial: int, n_sectors: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -276,7 +310,8 @@ def trunk_mesh(
     -------
     BodyMesh
         ``fixed_nodes``: the base layer ``z = 0``; cables ``cable1…`` (see
-        :func:`trunk_cable_points`); marker ``tip`` at ``(0, 0, length)``; ``source="trunk"``.
+        :func:`trunk_cable_points`); marker ``tip`` at ``(0, 0, length)``; ``source="trunk"``;
+        ``mid_edge``: the mid-edge nodes, on the frustum where their edge is.
     """
     from .select import IndexSelector, build_body_mesh
 
@@ -295,6 +330,9 @@ def trunk_mesh(
         source="trunk",
         where="trunk",
     )
+    from .quadratic import mid_edge_nodes
+
+    body = replace(body, mid_edge=mid_edge_nodes(body.nodes, body.tets, body.fixed_nodes, surface=Frustum(params)))
     if progress:
         progress("trunk: done", 1.0)
     return body

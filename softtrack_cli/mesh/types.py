@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .quadratic import MidEdgeNodes
+
 
 @dataclass(frozen=True)
 class Cable:
@@ -55,6 +57,9 @@ class BodyMesh:
         ``mean_radius_ratio``, ``volume_m3``, ...).
     source : str
         ``"trunk"``, ``"import"`` or ``"surface"``.
+    mid_edge : MidEdgeNodes or None
+        The mid-edge nodes of quadratic (P2) elements (:mod:`.quadratic`); None: straight
+        midpoints, made by ``assemble`` when it needs them.
     """
 
     nodes: np.ndarray
@@ -64,3 +69,4 @@ class BodyMesh:
     markers: tuple[Marker, ...]
     quality: dict[str, float] = field(default_factory=dict)
     source: str = "trunk"
+    mid_edge: MidEdgeNodes | None = None

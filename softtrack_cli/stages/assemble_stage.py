@@ -70,6 +70,7 @@ def build_from_mesh(ctx: StageContext, progress) -> MechanicalModel:
         poisson_ratio=mat.poisson_ratio,
         density=mat.density,
         lumped_mass=asm.mass == "lumped",
+        element=asm.element,
         progress=lambda msg, f: progress(msg, 0.6 * f),
     )
     progress("damping", 0.65)
@@ -228,6 +229,7 @@ def compute(ctx: StageContext) -> StageOutput:
         )
     be_zeta = backward_euler_damping(modal.frequencies_hz, modal.damping_ratios, asm.h)
     payload = model_to_payload(mech, descriptor, asm.h, asm.scheme, asm.mass)
+    payload["element"] = asm.element if asm.source == "mesh" else "files"
     payload["modal"] = {
         "frequencies_hz": modal.frequencies_hz,
         "damping_ratios": modal.damping_ratios,
@@ -236,8 +238,9 @@ def compute(ctx: StageContext) -> StageOutput:
 
     def summary(reporter) -> None:
         nnz = mech.K.nnz
+        element = f"{asm.element} elements, " if asm.source == "mesh" else ""
         reporter.info(
-            f"assemble: n = {mech.n} DOFs ({2 * mech.n} states), m = {mech.m} cables, "
+            f"assemble: {element}n = {mech.n} DOFs ({2 * mech.n} states), m = {mech.m} cables, "
             f"{mech.C_m.shape[0]} measured and {mech.C_t.shape[0]} tracked outputs, nnz(K) = {nnz}, "
             f"nnz(S) = {descriptor.S().nnz}"
         )

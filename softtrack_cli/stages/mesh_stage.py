@@ -26,27 +26,31 @@ def _resolve(base_dir: Path, path: Path) -> Path:
     return path if path.is_absolute() else base_dir / path
 
 
+def _trunk_params(section: MeshSection):
+    from ..mesh.trunk import TrunkParams
+
+    t = section.trunk
+    params = TrunkParams(
+        length=t.length,
+        base_diameter=t.base_diameter,
+        tip_diameter=t.tip_diameter,
+        cable_angles_deg=tuple(360.0 * k / t.n_cables for k in range(t.n_cables)),
+        cable_radius_fraction=t.cable_radius_fraction,
+        cable_length_fraction=t.cable_end_fraction,
+        n_radial=t.n_radial,
+        n_sectors=t.n_sectors,
+        n_axial=t.n_axial,
+        axial_grading=t.axial_grading,
+    )
+    return params.refined(t.refinement) if t.refinement != 1.0 else params
+
+
 def generate_body(section: MeshSection, base_dir: Path, progress=None) -> BodyMesh:
     """Build the body described by the ``mesh`` section (before overrides and checks)."""
     if section.source == "trunk":
-        from ..mesh.trunk import TrunkParams, trunk_mesh
+        from ..mesh.trunk import trunk_mesh
 
-        t = section.trunk
-        params = TrunkParams(
-            length=t.length,
-            base_diameter=t.base_diameter,
-            tip_diameter=t.tip_diameter,
-            cable_angles_deg=tuple(360.0 * k / t.n_cables for k in range(t.n_cables)),
-            cable_radius_fraction=t.cable_radius_fraction,
-            cable_length_fraction=t.cable_end_fraction,
-            n_radial=t.n_radial,
-            n_sectors=t.n_sectors,
-            n_axial=t.n_axial,
-            axial_grading=t.axial_grading,
-        )
-        if t.refinement != 1.0:
-            params = params.refined(t.refinement)
-        return trunk_mesh(params, progress=progress)
+        return trunk_mesh(_trunk_params(section), progress=progress)
     if section.source == "box":
         from ..mesh.box import beam_body
 
@@ -64,7 +68,8 @@ def generate_body(section: MeshSection, base_dir: Path, progress=None) -> BodyMe
     return BodyMesh(nodes=nodes, tets=tets, fixed_nodes=np.zeros(0, np.int64), cables=(), markers=(), source=f"surface {s.path}")
 
 
-def _select_fixed(section: MeshSection, nodes: np.ndarray) -> np.ndarray:
+def _selectors(section: MeshSection, nodes: np.ndarray) -> list[tuple[Any, np.ndarray]]:
+    """Each fixed-node selector of the config with the vertices it fixes."""
     from ..mesh import select
 
     chosen = []
@@ -83,8 +88,55 @@ def _select_fixed(section: MeshSection, nodes: np.ndarray) -> np.ndarray:
             idx = selector.select(nodes)
         except InputError as exc:
             raise config_error(where, str(exc)) from None
-        chosen.append(np.asarray(idx, dtype=np.int64))
-    return np.unique(np.concatenate(chosen))
+        chosen.append((selector, np.asarray(idx, dtype=np.int64)))
+    return chosen
+
+
+def _select_fixed(section: MeshSection, nodes: np.ndarray) -> np.ndarray:
+    return np.unique(np.concatenate([idx for _, idx in _selectors(section, nodes)]))
+
+
+def _edge_clamps(section: MeshSection, nodes: np.ndarray) -> list:
+    """The mid-edge rule of each config selector (:mod:`softtrack_cli.mesh.quadratic`): a box or
+    a plane fixes a mid-edge node in its region whose two ends it fixes; an index or points
+    selector, one whose two ends it fixes."""
+    from ..mesh import select
+    from ..mesh.quadratic import EdgeClamp
+
+    def box_region(sel):
+        lo, hi, tol = np.asarray(sel.lower, float), np.asarray(sel.upper, float), float(sel.tol)
+        return lambda pts: np.all((pts >= lo - tol) & (pts <= hi + tol), axis=1)
+
+    def plane_region(sel):
+        p, n, tol = np.asarray(sel.point, float), np.asarray(sel.normal, float), float(sel.tol)
+        n = n / np.linalg.norm(n)
+        return lambda pts: np.abs((pts - p) @ n) <= tol
+
+    clamps = []
+    for selector, idx in _selectors(section, nodes):
+        region = None
+        if isinstance(selector, select.BoxSelector):
+            region = box_region(selector)
+        elif isinstance(selector, select.PlaneSelector):
+            region = plane_region(selector)
+        clamps.append(EdgeClamp(idx, region))
+    return clamps
+
+
+def with_mid_edge_nodes(body: BodyMesh, section: MeshSection) -> BodyMesh:
+    """The checked body with its mid-edge nodes (P2 geometry): on the generator's known surface
+    (the trunk's frustum), straight elsewhere; fixed by the rule of :mod:`..mesh.quadratic`."""
+    from dataclasses import replace
+
+    from ..mesh.quadratic import mid_edge_nodes
+
+    surface = None
+    if section.source == "trunk":
+        from ..mesh.trunk import Frustum
+
+        surface = Frustum(_trunk_params(section))
+    clamps = _edge_clamps(section, body.nodes) if section.fixed is not None else None
+    return replace(body, mid_edge=mid_edge_nodes(body.nodes, body.tets, body.fixed_nodes, surface=surface, clamps=clamps))
 
 
 def apply_overrides_and_check(body: BodyMesh, section: MeshSection) -> BodyMesh:
@@ -140,7 +192,16 @@ def apply_overrides_and_check(body: BodyMesh, section: MeshSection) -> BodyMesh:
 
 def body_to_payload(body: BodyMesh) -> dict[str, Any]:
     """The ``mesh`` artifact payload (layout in docs/artifacts.md)."""
-    return {
+    extra: dict[str, Any] = {}
+    if body.mid_edge is not None:
+        me = body.mid_edge
+        extra["mid_edge"] = {
+            "edges": np.asarray(me.edges, dtype=np.int64),
+            "points": np.asarray(me.points, dtype=np.float64),
+            "fixed": np.asarray(me.fixed, dtype=np.int64),
+            "curved_surface": int(me.curved_surface),
+        }
+    return extra | {
         "nodes": np.asarray(body.nodes, dtype=np.float64),
         "tets": np.asarray(body.tets, dtype=np.int64),
         "fixed_nodes": np.asarray(body.fixed_nodes, dtype=np.int64),
@@ -155,9 +216,18 @@ def body_to_payload(body: BodyMesh) -> dict[str, Any]:
 
 def body_from_artifact(artifact) -> BodyMesh:
     """Rebuild a BodyMesh from a ``mesh`` artifact."""
+    from ..mesh.quadratic import MidEdgeNodes
+
     data = artifact.read_all()
     cable_names = [n for n in data["cable_names"] if n != "__none__"]
     marker_names = [n for n in data["marker_names"] if n != "__none__"]
+    me = data.get("mid_edge")
+    mid_edge = None
+    if me is not None:
+        mid_edge = MidEdgeNodes(
+            edges=np.asarray(me["edges"], dtype=np.int64), points=np.asarray(me["points"], dtype=float),
+            fixed=np.asarray(me["fixed"], dtype=np.int64), curved_surface=bool(int(me["curved_surface"])),
+        )
     return BodyMesh(
         nodes=data["nodes"],
         tets=data["tets"],
@@ -166,6 +236,7 @@ def body_from_artifact(artifact) -> BodyMesh:
         markers=tuple(Marker(n, data["markers"][n]) for n in marker_names),
         quality=dict(data.get("quality", {})),
         source=str(data["source"]),
+        mid_edge=mid_edge,
     )
 
 
@@ -175,7 +246,9 @@ def compute(ctx: StageContext) -> StageOutput:
         progress("generating", 0.1)
         body = generate_body(section, ctx.base_dir, progress)
         progress("checking", 0.6)
-        body = apply_overrides_and_check(body, section)
+        checked = apply_overrides_and_check(body, section)
+        progress("mid-edge nodes", 0.9)
+        body = with_mid_edge_nodes(checked, section)
 
     def export_vtu() -> Path:
         from ..mesh.export import export_body
@@ -183,12 +256,18 @@ def compute(ctx: StageContext) -> StageOutput:
         volume, _attachments = export_body(body, ctx.out_dir / "mesh.vtu")
         return volume
 
+    def export_vtu_p2() -> Path:
+        from ..mesh.export import atomic_write_mesh, body_to_meshio_quadratic
+
+        return atomic_write_mesh(body_to_meshio_quadratic(body), ctx.out_dir / "mesh_p2.vtu")
+
     def summary(reporter) -> None:
         q = body.quality
         reporter.info(
             f"mesh: {len(body.nodes)} nodes, {len(body.tets)} tetrahedra, "
             f"{len(body.fixed_nodes)} fixed nodes, {len(body.cables)} cables, "
-            f"{len(body.markers)} markers ({body.source})"
+            f"{len(body.markers)} markers ({body.source}); P2: {len(body.mid_edge.edges)} mid-edge nodes, "
+            f"{len(body.mid_edge.fixed)} fixed" + (", curved on the known surface" if body.mid_edge.curved_surface else ", straight edges")
         )
         reporter.table(
             "mesh quality",
@@ -202,7 +281,7 @@ def compute(ctx: StageContext) -> StageOutput:
             ]],
         )
 
-    return StageOutput(payload=body_to_payload(body), summary=summary, side_files=[export_vtu])
+    return StageOutput(payload=body_to_payload(body), summary=summary, side_files=[export_vtu, export_vtu_p2])
 
 
 register(
