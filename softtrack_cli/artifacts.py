@@ -55,6 +55,11 @@ ARTIFACT_FILES: dict[str, str] = {
     "simulate": "simulation.h5",
 }
 
+#: Reports that are not pipeline stages (``softtrack run`` does not make them), same layout.
+REPORT_FILES: dict[str, str] = {
+    "convergence": "convergence.h5",
+}
+
 
 def source_hash(root: Path) -> str:
     """sha256 (16 hex digits) of the Python sources under ``root``: their relative paths and
@@ -76,7 +81,7 @@ def tool_build() -> str:
 
 def artifact_path(out_dir: Path, stage: str) -> Path:
     """Path of the artifact of ``stage`` in ``out_dir``."""
-    return Path(out_dir) / ARTIFACT_FILES[stage]
+    return Path(out_dir) / (ARTIFACT_FILES[stage] if stage in ARTIFACT_FILES else REPORT_FILES[stage])
 
 
 def canonical_hash(obj: Any) -> str:

@@ -609,6 +609,40 @@ class CheckSection(_Section):
 
 
 # --------------------------------------------------------------------------------------
+# convergence (a report, not a pipeline stage)
+# --------------------------------------------------------------------------------------
+
+
+class ConvergenceSection(_Section):
+    """``softtrack convergence CONFIG``: P1 and P2 on a sequence of meshes, observed orders and
+    Richardson estimates (method.md §2c). A refinement scales the config's own mesh: the trunk's
+    ``refinement``, the box's ``divisions``; an imported or surface mesh is studied as given
+    (P1 against P2 on it, no extrapolation)."""
+
+    p1_refinements: list[Annotated[float, Field(gt=0, le=20)]] = Field(
+        [1.0, 1.5, 2.0], min_length=1, max_length=6,
+        description="mesh scale factors for P1, increasing (three give an observed order)",
+    )
+    p2_refinements: list[Annotated[float, Field(gt=0, le=20)]] = Field(
+        [0.5, 0.75, 1.0], min_length=1, max_length=6,
+        description="mesh scale factors for P2, increasing (P2 has about 7 times the nodes of P1 on one mesh)",
+    )
+    n_modes: int = Field(4, ge=1, le=20, description="natural frequencies per model")
+    marker: str = Field("tip", description="the marker whose static displacement is reported")
+    step: PositiveFloat = Field(
+        1.0, description="tension step on each cable in turn, N, on top of every cable's pretension"
+    )
+
+    @model_validator(mode="after")
+    def _increasing(self) -> "ConvergenceSection":
+        for name in ("p1_refinements", "p2_refinements"):
+            v = getattr(self, name)
+            if any(b <= a for a, b in zip(v, v[1:])):
+                raise ValueError(f"'{name}' must be increasing, got {v}")
+        return self
+
+
+# --------------------------------------------------------------------------------------
 # the whole file
 # --------------------------------------------------------------------------------------
 
@@ -631,6 +665,7 @@ class PipelineConfig(_Section):
     certify: CertifySection = CertifySection()
     simulate: SimulateSection = SimulateSection()
     check: CheckSection = CheckSection()
+    convergence: ConvergenceSection = ConvergenceSection()
 
     def section(self, *names: str) -> dict[str, Any]:
         """The named sections as plain JSON-able dicts (what provenance hashes)."""

@@ -326,3 +326,41 @@ def plot_manifold(path: Path, levels: Mapping[str, float | None], c: float) -> P
     xmax = max(values + [c]) * 30
     ax.set_xlim(min(values + [c]) / 3, xmax)
     return _save(fig, path)
+
+
+def plot_convergence(path: Path, report: Mapping) -> Path:
+    """Relative error of the first frequency and of the static tip displacement against the
+    reference (converged) estimate, per element, over the number of DOFs (log-log).
+
+    Parameters
+    ----------
+    path : Path
+    report : mapping
+        The ``convergence`` payload: ``element``, ``n_dofs``, ``frequency_error`` (k, modes),
+        ``tip_error`` (k, cables), ``reference`` (``method``).
+    """
+    fig = _new_figure((7.5, 3.2))
+    elements = np.asarray(report["element"])
+    dofs = np.asarray(report["n_dofs"], dtype=float)
+    colours = {"P1": "tab:red", "P2": "tab:blue"}
+    panels = [("frequency_error", "first natural frequency"), ("tip_error", "static tip displacement, first cable")]
+    for k, (key, title) in enumerate(panels):
+        ax = fig.add_subplot(1, 2, k + 1)
+        err = np.abs(np.asarray(report[key])[:, 0])
+        for element in ("P1", "P2"):
+            sel = np.flatnonzero(elements == element)
+            if sel.size == 0:
+                continue
+            sel = sel[np.argsort(dofs[sel])]
+            ax.loglog(dofs[sel], np.maximum(err[sel], 1e-7), "o-", color=colours[element], label=element)
+        ax.axhline(0.01, color="0.5", lw=0.8, ls="--")
+        ax.set_xlabel("degrees of freedom")
+        if k == 0:
+            ax.set_ylabel("|relative error|")
+        _title(ax, title)
+        _plain_log_labels(ax.xaxis)
+        _plain_log_labels(ax.yaxis)
+        ax.grid(True, which="both", lw=0.3, alpha=0.5)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"against the {report['reference']['method']} estimate (dashed: 1 %)", fontsize=9)
+    return _save(fig, path)

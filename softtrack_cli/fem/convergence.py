@@ -138,3 +138,55 @@ def convergence_estimate(h: np.ndarray, values: np.ndarray, element: str) -> Con
     if order is None:
         order = THEORETICAL_ORDERS[element]
     return ConvergenceEstimate(h, f, float(order), observed, richardson(h, f, order))
+
+
+@dataclass(frozen=True)
+class ModelFigures:
+    """What the convergence study measures on one model.
+
+    Attributes
+    ----------
+    frequencies_hz : (k,) float, Hz
+        The lowest natural frequencies.
+    tip_displacement : (m, 3) float, m
+        Static displacement of the marker under tensions ``λ0 + step e_i`` (cable ``i``
+        pulled by ``step`` on top of the pretension of every cable), one row per cable.
+    """
+
+    frequencies_hz: np.ndarray
+    tip_displacement: np.ndarray
+
+
+def model_figures(
+    K, M, H, C_marker, pretension: np.ndarray, step: float, n_modes: int
+) -> ModelFigures:
+    """Natural frequencies (shift-invert Lanczos) and static marker displacements of a model.
+
+    Parameters
+    ----------
+    K, M : (n, n) sparse, N/m and kg
+        On the free DOFs.
+    H : (m, n) sparse
+        Cable matrix.
+    C_marker : (3, n) sparse
+        The marker's displacement rows.
+    pretension : (m,) float, N
+        ``λ0``.
+    step : float, N
+        Tension step on each cable in turn.
+    n_modes : int
+
+    Returns
+    -------
+    ModelFigures
+        ``tip_displacement[i] = C K⁻¹ Hᵀ (λ0 + step e_i)``, one sparse factorisation of K.
+    """
+    from ..model.linsolve import factorize
+    from .modal import natural_frequencies
+
+    freqs = natural_frequencies(K, M, n_modes).frequencies_hz
+    m = H.shape[0]
+    tensions = np.asarray(pretension, dtype=float)[:, None] + step * np.eye(m)  # (m, m): column i
+    forces = np.asarray(H.T @ tensions)
+    q = factorize(K, spd=True).solve(forces)
+    return ModelFigures(np.asarray(freqs, dtype=float), np.asarray(C_marker @ q).T)

@@ -230,6 +230,10 @@ def compute(ctx: StageContext) -> StageOutput:
     be_zeta = backward_euler_damping(modal.frequencies_hz, modal.damping_ratios, asm.h)
     payload = model_to_payload(mech, descriptor, asm.h, asm.scheme, asm.mass)
     payload["element"] = asm.element if asm.source == "mesh" else "files"
+    from .convergence_stage import discretisation_error
+
+    error = discretisation_error(ctx.config, ctx.out_dir, modal.frequencies_hz)
+    payload["discretisation_error"] = error
     payload["modal"] = {
         "frequencies_hz": modal.frequencies_hz,
         "damping_ratios": modal.damping_ratios,
@@ -257,6 +261,17 @@ def compute(ctx: StageContext) -> StageOutput:
                 for i, (f, z, zb) in enumerate(zip(modal.frequencies_hz, modal.damping_ratios, be_zeta))
             ],
         )
+
+        if error["available"]:
+            first = float(error["relative_error"][0])
+            reporter.info(
+                f"assemble: discretisation error of the first natural frequency {100 * first:+.2f} % "
+                f"against the converged estimate {error['reference_hz'][0]:.4f} Hz ({error['reference_method']}, "
+                "convergence.h5); modes 1-" + str(len(error["relative_error"])) + ": "
+                + ", ".join(f"{100 * e:+.2f} %" for e in error["relative_error"])
+            )
+        else:
+            reporter.info(f"assemble: discretisation error not known: {error['why']}")
 
     return StageOutput(payload=payload, summary=summary)
 
