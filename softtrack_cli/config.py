@@ -619,11 +619,11 @@ class ConvergenceSection(_Section):
     ``refinement``, the box's ``divisions``; an imported or surface mesh is studied as given
     (P1 against P2 on it, no extrapolation)."""
 
-    p1_refinements: list[Annotated[float, Field(gt=0, le=20)]] = Field(
+    p1_refinements: list[float] = Field(
         [1.0, 1.5, 2.0], min_length=1, max_length=6,
         description="mesh scale factors for P1, increasing (three give an observed order)",
     )
-    p2_refinements: list[Annotated[float, Field(gt=0, le=20)]] = Field(
+    p2_refinements: list[float] = Field(
         [0.5, 0.75, 1.0], min_length=1, max_length=6,
         description="mesh scale factors for P2, increasing (P2 has about 7 times the nodes of P1 on one mesh)",
     )
@@ -637,6 +637,8 @@ class ConvergenceSection(_Section):
     def _increasing(self) -> "ConvergenceSection":
         for name in ("p1_refinements", "p2_refinements"):
             v = getattr(self, name)
+            if any(not 0 < f <= 20 for f in v):
+                raise ValueError(f"'{name}' must be factors in (0, 20], got {v}")
             if any(b <= a for a, b in zip(v, v[1:])):
                 raise ValueError(f"'{name}' must be increasing, got {v}")
         return self
