@@ -620,12 +620,14 @@ class ConvergenceSection(_Section):
     (P1 against P2 on it, no extrapolation)."""
 
     p1_refinements: list[float] = Field(
-        [1.0, 1.5, 2.0], min_length=1, max_length=6,
-        description="mesh scale factors for P1, increasing (three give an observed order)",
+        [1.0, 4 / 3, 5 / 3], min_length=1, max_length=6,
+        description="mesh scale factors for P1, increasing (three give an observed order); on the trunk "
+        "choose factors that scale its 3 rings and 41 layers alike (k/3: 3, 4, 5 rings)",
     )
     p2_refinements: list[float] = Field(
-        [0.5, 0.75, 1.0], min_length=1, max_length=6,
-        description="mesh scale factors for P2, increasing (P2 has about 7 times the nodes of P1 on one mesh)",
+        [1 / 3, 2 / 3, 1.0], min_length=1, max_length=6,
+        description="mesh scale factors for P2, increasing (P2 has about 7 times the nodes of P1 on one "
+        "mesh): 1, 2 and 3 rings",
     )
     n_modes: int = Field(4, ge=1, le=20, description="natural frequencies per model")
     marker: str = Field("tip", description="the marker whose static displacement is reported")
