@@ -450,3 +450,19 @@ def test_p2_paraview_file_round_trips_as_tetra10(tmp_path, coarse_trunk):
     X = back.points[back.cells[0].data[straight]]
     assert np.allclose(X[:, 4:], 0.5 * (X[:, LOCAL_EDGES[:, 0]] + X[:, LOCAL_EDGES[:, 1]]))
     assert back.point_data["fixed"].sum() == len(qt.fixed_nodes)
+
+
+def test_push_loads_of_a_p2_model(coarse_trunk):
+    from softtrack_cli.simulate.closed_loop import point_load, region_load
+
+    kwargs = dict(young_modulus=E_Y, poisson_ratio=NU, density=RHO, rayleigh_mass=1.0, rayleigh_stiffness=1e-3,
+                  lumped_mass=True, measured=["tip"], tracked=["tip"], pretension=0.1, tension_min=0.0,
+                  tension_max=1.5, element="P2")
+    mech = build_mechanical_model(coarse_trunk, **kwargs)
+    qt = body_quadratic_tets(coarse_trunk)
+    tip = coarse_trunk.markers[0].point
+    for load in (point_load(mech), region_load(qt.nodes, mech.free_dofs, tip, 0.004)):
+        assert load.shape == (mech.n, 3)
+        # the resultant of the nodal forces is the force asked for, in each direction
+        for a in range(3):
+            assert load[a::3, :].sum(axis=0).A1 == pytest.approx(np.eye(3)[a], abs=1e-12)

@@ -230,7 +230,8 @@ def region_load(nodes: np.ndarray, free_dofs: np.ndarray, center: np.ndarray,
     Parameters
     ----------
     nodes : (N, 3) float, m
-        Mesh nodes.
+        The model's nodes: the mesh nodes, or for a P2 model its vertices then mid-edge nodes
+        (``softtrack_cli.fem.p2.QuadraticTets.nodes``, the numbering of its ``free_dofs``).
     free_dofs : (n,) int
         Global DOF indices ``3 node + axis`` of the model's free DOFs.
     center : (3,) float, m
