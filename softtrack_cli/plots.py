@@ -339,11 +339,13 @@ def plot_convergence(path: Path, report: Mapping) -> Path:
         The ``convergence`` payload: ``element``, ``n_dofs``, ``frequency_error`` (k, modes),
         ``tip_error`` (k, cables), ``reference`` (``method``).
     """
+    from matplotlib.ticker import NullFormatter
+
     fig = _new_figure((7.5, 3.2))
     elements = np.asarray(report["element"])
     dofs = np.asarray(report["n_dofs"], dtype=float)
     colours = {"P1": "tab:red", "P2": "tab:blue"}
-    panels = [("frequency_error", "first natural frequency"), ("tip_error", "static tip displacement, first cable")]
+    panels = [("frequency_error", "first frequency"), ("tip_error", "static tip displacement, cable 1")]
     for k, (key, title) in enumerate(panels):
         ax = fig.add_subplot(1, 2, k + 1)
         err = np.abs(np.asarray(report[key])[:, 0])
@@ -353,14 +355,14 @@ def plot_convergence(path: Path, report: Mapping) -> Path:
                 continue
             sel = sel[np.argsort(dofs[sel])]
             ax.loglog(dofs[sel], np.maximum(err[sel], 1e-7), "o-", color=colours[element], label=element)
-        ax.axhline(0.01, color="0.5", lw=0.8, ls="--")
+        ax.axhline(0.01, color="0.5", lw=0.8, ls="--", label="1 %")
         ax.set_xlabel("degrees of freedom")
         if k == 0:
-            ax.set_ylabel("|relative error|")
+            ax.set_ylabel(f"|error| against the {report['reference']['method']} estimate", fontsize=8)
         _title(ax, title)
         _plain_log_labels(ax.xaxis)
         _plain_log_labels(ax.yaxis)
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.grid(True, which="both", lw=0.3, alpha=0.5)
         ax.legend(fontsize=8)
-    fig.suptitle(f"against the {report['reference']['method']} estimate (dashed: 1 %)", fontsize=9)
     return _save(fig, path)
