@@ -232,7 +232,11 @@ def compute(ctx: StageContext) -> StageOutput:
     payload["element"] = asm.element if asm.source == "mesh" else "files"
     from .convergence_stage import discretisation_error
 
-    error = discretisation_error(ctx.config, ctx.out_dir, modal.frequencies_hz)
+    error = (
+        discretisation_error(ctx.config, ctx.out_dir, modal.frequencies_hz)
+        if asm.source == "mesh"
+        else {"available": 0, "why": "the model comes from matrix files (no mesh to refine)"}
+    )
     payload["discretisation_error"] = error
     payload["modal"] = {
         "frequencies_hz": modal.frequencies_hz,
