@@ -143,11 +143,16 @@ def element_edges(tets: np.ndarray, edges: np.ndarray) -> np.ndarray:
 
 
 def boundary_faces(tets: np.ndarray) -> np.ndarray:
-    """Faces that belong to one element only, (F, 3) int64 vertex triples."""
+    """Faces that belong to one element only, (F, 3) int64 vertex triples (sorted)."""
     tets = np.asarray(tets, dtype=np.int64)
     faces = np.sort(tets[:, _LOCAL_FACES], axis=2).reshape(-1, 3)
-    uniq, counts = np.unique(faces, axis=0, return_counts=True)
-    return uniq[counts == 1]
+    n = int(tets.max()) + 1
+    keys = (faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2]  # exact below 2 million nodes
+    order = np.argsort(keys, kind="stable")
+    k = keys[order]
+    first = np.r_[True, k[1:] != k[:-1]]
+    last = np.r_[k[1:] != k[:-1], True]
+    return faces[order[first & last]]
 
 
 def _diag(nodes: np.ndarray) -> float:

@@ -130,6 +130,8 @@ def with_mid_edge_nodes(body: BodyMesh, section: MeshSection) -> BodyMesh:
 
     from ..mesh.quadratic import mid_edge_nodes
 
+    if section.fixed is None and body.mid_edge is not None:
+        return body  # the generator's own (its edges do not depend on the elements' orientation)
     surface = None
     if section.source == "trunk":
         from ..mesh.trunk import Frustum
@@ -187,7 +189,8 @@ def apply_overrides_and_check(body: BodyMesh, section: MeshSection) -> BodyMesh:
                 f"mesh -> markers[{i}] -> point",
                 f"marker '{marker.name}' at {marker.point.tolist()} m is outside the body",
             )
-    return BodyMesh(nodes=nodes, tets=tets, fixed_nodes=fixed, cables=cables, markers=markers, quality=quality, source=source)
+    return BodyMesh(nodes=nodes, tets=tets, fixed_nodes=fixed, cables=cables, markers=markers, quality=quality,
+                    source=source, mid_edge=body.mid_edge if section.fixed is None else None)
 
 
 def body_to_payload(body: BodyMesh) -> dict[str, Any]:
