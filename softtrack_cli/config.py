@@ -28,6 +28,7 @@ from pydantic import (
 
 from .errors import ConfigError
 from .units import LENGTH_UNITS, MASS_UNITS, POINT_AND_DIRECTION, TIME_UNITS, convert_to_si, is_si
+from .fem.elements import DEFAULT_ELEMENT
 
 Vec3 = tuple[float, float, float]
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -342,7 +343,14 @@ class AssembleSection(_Section):
     scheme: Literal["exact", "paper-eq55"] = Field(
         "exact", description="exact backward Euler, or the paper's (55) without damping force"
     )
-    mass: Literal["consistent", "lumped"] = Field("consistent", description="mass matrix (lumped: row sums)")
+    mass: Literal["consistent", "lumped"] = Field(
+        "consistent", description="mass matrix (lumped: row sums for P1, HRZ-scaled diagonal for P2, both positive)"
+    )
+    element: Literal["P1", "P2"] = Field(
+        DEFAULT_ELEMENT,
+        description="tetrahedra: P1 (4 nodes, linear) or P2 (10 nodes, quadratic, curved on the trunk's "
+        "surface; method.md §2b)",
+    )
     cable_outputs: bool = Field(True, description="add a cable-displacement row per cable")
     measured: list[OutputRow] = Field(min_length=1, description="measured output rows")
     tracked: list[OutputRow] = Field(min_length=1, description="tracked output rows")
@@ -360,6 +368,8 @@ class AssembleSection(_Section):
     def _files_given(self) -> "AssembleSection":
         if self.source == "files" and self.files is None:
             raise ValueError("source 'files' needs a 'files' section")
+        if self.source == "files" and self.element != DEFAULT_ELEMENT:
+            raise ValueError("'element' chooses the tetrahedra assembled from a mesh; source 'files' brings its own matrices")
         return self
 
 
@@ -897,6 +907,44 @@ class CheckSection(_Section):
 
 
 # --------------------------------------------------------------------------------------
+# convergence (a report, not a pipeline stage)
+# --------------------------------------------------------------------------------------
+
+
+class ConvergenceSection(_Section):
+    """``softtrack convergence CONFIG``: P1 and P2 on a sequence of meshes, observed orders and
+    Richardson estimates (method.md §2c). A refinement scales the config's own mesh: the trunk's
+    ``refinement``, the box's ``divisions``; an imported or surface mesh is studied as given
+    (P1 against P2 on it, no extrapolation)."""
+
+    p1_refinements: list[float] = Field(
+        [1.0, 4 / 3, 5 / 3], min_length=1, max_length=6,
+        description="mesh scale factors for P1, increasing (three give an observed order); on the trunk "
+        "choose factors that scale its 3 rings and 41 layers alike (k/3: 3, 4, 5 rings)",
+    )
+    p2_refinements: list[float] = Field(
+        [1 / 3, 2 / 3, 1.0], min_length=1, max_length=6,
+        description="mesh scale factors for P2, increasing (P2 has about 7 times the nodes of P1 on one "
+        "mesh): 1, 2 and 3 rings",
+    )
+    n_modes: int = Field(4, ge=1, le=20, description="natural frequencies per model")
+    marker: str = Field("tip", description="the marker whose static displacement is reported")
+    step: PositiveFloat = Field(
+        1.0, description="tension step on each cable in turn, N, on top of every cable's pretension"
+    )
+
+    @model_validator(mode="after")
+    def _increasing(self) -> "ConvergenceSection":
+        for name in ("p1_refinements", "p2_refinements"):
+            v = getattr(self, name)
+            if any(not 0 < f <= 20 for f in v):
+                raise ValueError(f"'{name}' must be factors in (0, 20], got {v}")
+            if any(b <= a for a, b in zip(v, v[1:])):
+                raise ValueError(f"'{name}' must be increasing, got {v}")
+        return self
+
+
+# --------------------------------------------------------------------------------------
 # the whole file
 # --------------------------------------------------------------------------------------
 
@@ -930,6 +978,7 @@ class PipelineConfig(_Section):
     certify: CertifySection = CertifySection()
     simulate: SimulateSection = SimulateSection()
     check: CheckSection = CheckSection()
+    convergence: ConvergenceSection = ConvergenceSection()
 
     @model_validator(mode="before")
     @classmethod

@@ -72,7 +72,10 @@ def run_pipeline(config: Path, *, out_dir: Path | None, force: bool, reporter: A
 
     if isinstance(jobs, bool) or int(jobs) != jobs or jobs < 1:
         raise ConfigError(f"--jobs must be an integer ≥ 1, got {jobs!r}")
+    from .preflight import check
+
     cfg, _ = load_config(Path(config))
+    check(cfg, str(config))  # what the config alone refuses, before the first stage runs
     out = out_dir_for(cfg, Path(config), out_dir)
     stages = stage_range(first, last)
     if jobs > 1 and len(stages) > 1:

@@ -6,9 +6,9 @@ or the ``cables`` list; a model from files is read first), the measured and trac
 the reduced order, and so:
 
 - **square tracking**: integral action holds at most ``m`` tracked outputs (method.md §6); more
-  than ``m`` is refused, fewer is completed by internal cable combinations unless
-  ``assemble.complete_tracking: off`` (then refused: the exact shaping and the certificate need
-  a square design);
+  than ``m`` is refused (fewer is completed by internal cable combinations unless
+  ``assemble.complete_tracking: off``; the design then needs an effort penalty, and the shaping
+  is a least-squares one);
 - **detectability**: the observer's disturbance of ``m`` cables needs at least ``m`` measured
   rows (method.md §5, the lost constraint (13));
 - **the order**: the split (4) needs ``r > m``; modal truncation needs an even ``r``; the paper's
@@ -77,10 +77,6 @@ def refusals(config: PipelineConfig) -> list[Refusal]:
             out.append(Refusal("assemble -> tracked", f"{p_t} tracked outputs for {m} cables: integral action "
                                f"holds at most {m} (the tracking must be square, method.md §6); track at most {m} "
                                "outputs or add cables"))
-        elif p_t < m and not completes:
-            out.append(Refusal("assemble -> tracked", f"{p_t} tracked outputs for {m} cables with "
-                               "complete_tracking: off: the design is not square; name "
-                               f"{m - p_t} internal cable combinations, or set assemble.complete_tracking: auto"))
         if p_m < m:
             out.append(Refusal("assemble -> measured", f"{p_m} measured outputs for {m} cables: the observer's "
                                f"input disturbance of {m} cables is not detectable with fewer than {m} measured "

@@ -23,16 +23,15 @@ from test_cli import beam_config, run_cli  # noqa: E402
      "a multiple of the 4 tracked outputs"),
     ({"simulate.point_to_point.targets": [[0.5, 0.0, 0.0]]}, "simulate -> point_to_point -> targets",
      "farther than the body is long"),
-    ({"assemble.complete_tracking": "off", "assemble.tracked": ["tip.x", "tip.y"]}, "assemble -> tracked",
-     "not square"),
 ])
-def test_each_config_only_refusal_comes_before_mesh_writes_anything(tmp_path, capsys, changes, key, words):
+def test_each_config_only_refusal_comes_before_anything_is_written(tmp_path, capsys, changes, key, words):
     cfg = beam_config(tmp_path, **changes)
-    out = tmp_path / "out"
-    code, _, err = run_cli(capsys, "mesh", str(cfg), "--out", str(out))
-    assert code == 2, err
-    assert f"[{key}]" in err and words in err and "Traceback" not in err
-    assert not out.exists() or not any(out.iterdir())
+    for command in ("run", "assemble"):
+        out = tmp_path / f"out-{command}"
+        code, _, err = run_cli(capsys, command, str(cfg), "--out", str(out))
+        assert code == 2, err
+        assert f"[{key}]" in err and words in err and "Traceback" not in err
+        assert not out.exists() or not any(out.iterdir())
 
 
 def test_a_good_config_has_no_refusal_and_all_refusals_are_reported_together(tmp_path):

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .quadratic import MidEdgeNodes
+
 
 @dataclass(frozen=True)
 class Cable:
@@ -63,6 +65,9 @@ class BodyMesh:
     attach_tolerance : float or None, m
         Largest distance outside the body of an attached cable point or marker; None for
         the default of :func:`.locate.attach_points` (one element edge).
+    mid_edge : MidEdgeNodes or None
+        The mid-edge nodes of quadratic (P2) elements (:mod:`.quadratic`); None: straight
+        midpoints, made by ``assemble`` when it needs them.
     """
 
     nodes: np.ndarray
@@ -73,3 +78,4 @@ class BodyMesh:
     quality: dict[str, float] = field(default_factory=dict)
     source: str = "trunk"
     attach_tolerance: float | None = None
+    mid_edge: MidEdgeNodes | None = None

@@ -34,8 +34,9 @@ What is read (SofaPython3 object API only: ``node.children``, ``node.objects``,
 
 The config is written in the scene's units with ``units`` stated; the length unit comes
 from the gravity's magnitude (9.81, 981 or 9810 for m, cm, mm) unless given. The tracked
-outputs are the first marker's x, y, z; softtrack's ``assemble`` completes the tracking
-with internal cable combinations when there are more cables. Only numpy and the standard
+outputs are the first marker's x, y, z (its first ``m`` coordinates for ``m < 3`` cables, with
+a note); softtrack's ``assemble`` completes the tracking with internal cable combinations when
+there are more cables. Only numpy and the standard
 library are needed, so this module runs in SOFA's own Python.
 """
 
@@ -572,6 +573,10 @@ def scene_to_config(
     first = markers[0]["name"]
     material = _material(body_node, ff, positions.shape[0], notes)
     material.update(_damping(body_node, ancestors, notes))
+    if len(cables) < 3:
+        notes.append(f"{len(cables)} cable(s) hold at most {len(cables)} tracked output(s): the first "
+                     f"{max(1, len(cables))} coordinate(s) of {first} are tracked; choose the ones the cables move "
+                     "(assemble.tracked)")
     config = {
         "name": _identifier(name),
         "units": {"length": length_unit, "mass": mass_unit, "time": "s"},
@@ -585,7 +590,7 @@ def scene_to_config(
         "material": material,
         "assemble": {
             "measured": [f"{first}.x", f"{first}.y", f"{first}.z"] + [c["name"] for c in cables],
-            "tracked": [f"{first}.x", f"{first}.y", f"{first}.z"],
+            "tracked": [f"{first}.{a}" for a in "xyz"[:max(1, min(3, len(cables)))]],
         },
         "bound": {"marker": first},
         "simulate": {"marker": first},

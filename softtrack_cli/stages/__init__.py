@@ -161,7 +161,8 @@ def run_stage_for(stage_name: str, config: PipelineConfig, base_dir: Path, out: 
     """Run one stage of a loaded config into ``out`` (:func:`run_stage` without the file)."""
     from ..preflight import check
 
-    check(config)  # what the config alone refuses, before anything is computed or written
+    if stage_name != "mesh":  # the design's refusals, before assemble or anything after it runs
+        check(config)
     stage = STAGES[stage_name]
     upstream = {name: fresh_artifact(name, config, base_dir, out) for name in stage.upstream(config)}
     sections = provenance_sections(stage, config, base_dir)
@@ -203,6 +204,7 @@ STAGES: dict[str, Stage] = {}
 def _load_stages() -> None:
     from . import (  # noqa: F401  (each registers itself, in pipeline order)
         mesh_stage, assemble_stage, reduce_stage, bound_stage, synth_stages, certify_stage, simulate_stage,
+        convergence_stage,
     )
 
 

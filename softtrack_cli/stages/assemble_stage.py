@@ -72,6 +72,7 @@ def build_from_mesh(ctx: StageContext, progress) -> MechanicalModel:
         poisson_ratio=mat.poisson_ratio,
         density=density,
         lumped_mass=asm.mass == "lumped",
+        element=asm.element,
         progress=lambda msg, f: progress(msg, 0.6 * f),
     )
     progress("damping", 0.65)
@@ -261,6 +262,15 @@ def compute(ctx: StageContext) -> StageOutput:
         )
     be_zeta = backward_euler_damping(modal.frequencies_hz, modal.damping_ratios, asm.h)
     payload = model_to_payload(mech, descriptor, asm.h, asm.scheme, asm.mass)
+    payload["element"] = asm.element if asm.source == "mesh" else "files"
+    from .convergence_stage import discretisation_error
+
+    error = (
+        discretisation_error(ctx.config, ctx.out_dir, modal.frequencies_hz)
+        if asm.source == "mesh"
+        else {"available": 0, "why": "the model comes from matrix files (no mesh to refine)"}
+    )
+    payload["discretisation_error"] = error
     payload["modal"] = {
         "frequencies_hz": modal.frequencies_hz,
         "damping_ratios": modal.damping_ratios,
@@ -271,8 +281,9 @@ def compute(ctx: StageContext) -> StageOutput:
 
     def summary(reporter) -> None:
         nnz = mech.K.nnz
+        element = f"{asm.element} elements, " if asm.source == "mesh" else ""
         reporter.info(
-            f"assemble: n = {mech.n} DOFs ({2 * mech.n} states), m = {mech.m} cables, "
+            f"assemble: {element}n = {mech.n} DOFs ({2 * mech.n} states), m = {mech.m} cables, "
             f"{mech.C_m.shape[0]} measured and {mech.C_t.shape[0]} tracked outputs, nnz(K) = {nnz}, "
             f"nnz(S) = {descriptor.S().nnz}"
         )
@@ -302,6 +313,17 @@ def compute(ctx: StageContext) -> StageOutput:
                 for i, (f, z, zb) in enumerate(zip(modal.frequencies_hz, modal.damping_ratios, be_zeta))
             ],
         )
+
+        if error["available"]:
+            first = float(error["relative_error"][0])
+            reporter.info(
+                f"assemble: discretisation error of the first natural frequency {100 * first:+.2f} % "
+                f"against the converged estimate {error['reference_hz'][0]:.4f} Hz ({error['reference_method']}, "
+                "convergence.h5); modes 1-" + str(len(error["relative_error"])) + ": "
+                + ", ".join(f"{100 * e:+.2f} %" for e in error["relative_error"])
+            )
+        else:
+            reporter.info(f"assemble: discretisation error not known: {error['why']}")
 
     return StageOutput(payload=payload, summary=summary)
 
