@@ -18,7 +18,10 @@ BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THR
 #: numpy's eigh in stage bound took 2.3 s instead of 0.11 s while another job held that
 #: core; CHOLMOD's OpenMP threads spun the same way, 8-10 s of system time in a 14 s bound
 #: stage), and a fixed thread count keeps the floating-point results independent of the
-#: machine's cores (docs/ci.md on regenerating gains in CI).
+#: machine's cores (docs/ci.md on regenerating gains in CI). The CHOLMOD inside cvxopt's wheel
+#: (the default install's sparse Cholesky) links an OpenBLAS built without threads, so it runs
+#: one thread whatever is set; the pin matters for numpy's and SciPy's OpenBLAS and for
+#: scikit-sparse's system BLAS and OpenMP (the ``fast`` extra).
 DEFAULT_BLAS_THREADS = 1
 
 
@@ -27,8 +30,8 @@ def thread_limits():
     set a count.
 
     Libraries already loaded (numpy's OpenBLAS) are limited through threadpoolctl; those
-    loaded later, when a stage imports its solvers (the BLAS and OpenMP runtime CHOLMOD
-    links), read the environment variables set here when they load.
+    loaded later, when a stage imports its solvers (the BLAS and OpenMP runtime that
+    scikit-sparse's CHOLMOD links), read the environment variables set here when they load.
     """
     import contextlib
 

@@ -213,10 +213,10 @@ def test_dense_column_mass_is_a_lumped_diagonal(tmp_path, reference):
                    cables=DATA / "H.mtx", outputs=C, measured=["y1"], tracked=["y1"], tension_max=5.0)
 
 
-def test_positive_definiteness_check_without_cholmod(monkeypatch):
+def test_positive_definiteness_check_without_a_sparse_cholesky(monkeypatch):
     import softtrack_cli.fem.byo as byo
 
-    monkeypatch.setattr(byo, "HAVE_CHOLMOD", False)
+    monkeypatch.setattr(byo, "_cholesky_backend", lambda: None)
     bad = byo._as_square(read_matrix(DATA / "M_indefinite.mtx"), "M_indefinite.mtx", "M")
     good = byo._as_square(read_matrix(DATA / "M.mtx"), "M.mtx", "M")
     with pytest.raises(InputError, match="not positive definite"):

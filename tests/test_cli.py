@@ -324,7 +324,8 @@ with thread_limits():
     A = sp.random(300, 300, 0.02, format="csc", random_state=1)
     factorize(sp.csc_matrix(A @ A.T + 10 * sp.identity(300)), spd=True).solve(np.ones((300, 2)))
     from threadpoolctl import threadpool_info
-    print(json.dumps(sorted({(i["user_api"], i["num_threads"]) for i in threadpool_info()})))
+    print(json.dumps(sorted({(i["user_api"], i["num_threads"], i.get("threading_layer"))
+                             for i in threadpool_info()})))
 """
 
 
@@ -344,7 +345,10 @@ def test_blas_and_openmp_run_on_one_thread_unless_the_user_chose(user_threads):
     pools = json.loads(proc.stdout)
     assert pools, "no BLAS found"
     expected = 1 if user_threads is None else min(int(user_threads), os.cpu_count() or 1)
-    assert {n for _, n in pools} == {expected}, pools
+    # a BLAS built without threads (cvxopt's OpenBLAS, the sparse Cholesky's) runs one
+    threaded = [(api, n) for api, n, layer in pools if layer != "disabled"]
+    assert threaded and {n for _, n in threaded} == {expected}, pools
+    assert all(n == 1 for _, n, layer in pools if layer == "disabled"), pools
 
 
 def test_ctrl_c_exits_130_with_a_message(monkeypatch, capsys):

@@ -74,7 +74,7 @@ def static_output_gain(
     K : (n, n) sparse SPD, N/m
     H : (m, n), dimensionless
     C : (p, n), output rows on ``q``
-    backend : {"auto", "cholmod", "splu"}
+    backend : {"auto", "cholmod", "cvxopt", "splu"}
 
     Returns
     -------
@@ -188,7 +188,7 @@ def tip_workspace(
         When given, the static radius is also evaluated exactly at the box corners.
     rest_position : (3,) float or None, m
         Recorded only (the clouds are displacements from rest).
-    backend : {"auto", "cholmod", "splu"}
+    backend : {"auto", "cholmod", "cvxopt", "splu"}
 
     Returns
     -------

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import gzip
 import re
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -56,8 +55,8 @@ import scipy.io
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import InputError
-from ..model.linsolve import HAVE_CHOLMOD
+from ..errors import InputError, NumericalError
+from ..model.linsolve import factorize, resolve_backend
 from .build import cable_tensions
 from .outputs import AXES, OutputCombination, OutputRows, build_output_matrix
 from .types import MechanicalModel
@@ -73,8 +72,8 @@ SYMMETRY_RTOL = 1e-6
 #: dropped): the files carry at most 17 significant digits.
 DROP_RTOL = 1e-14
 
-#: Sizes up to which positive definiteness of M is checked by a dense Cholesky when CHOLMOD
-#: is not installed (above, by the sign of the smallest Lanczos eigenvalue).
+#: Sizes up to which positive definiteness of M is checked by a dense Cholesky when no sparse
+#: Cholesky is installed (above, by the sign of the smallest Lanczos eigenvalue).
 DENSE_CHECK_MAX = 2000
 
 _TOKEN = re.compile(r"\[|\]|[^\s\[\]]+")
@@ -265,6 +264,12 @@ def _check_square_symmetric(
     return S
 
 
+def _cholesky_backend() -> str | None:
+    """The sparse Cholesky ``factorize`` uses for SPD matrices, or None (SuperLU only)."""
+    backend = resolve_backend("auto", spd=True)
+    return None if backend == "splu" else backend
+
+
 def _check_positive_definite(M: sp.csr_matrix, path: str, what: str) -> None:
     diag = M.diagonal()
     if np.any(diag <= 0):
@@ -274,19 +279,12 @@ def _check_positive_definite(M: sp.csr_matrix, path: str, what: str) -> None:
     if offdiag.nnz == 0 or abs(offdiag).max() == 0:
         return
     n = M.shape[0]
-    if HAVE_CHOLMOD:
-        # CHOLMOD may factor an indefinite matrix as L D Lᵀ without complaint (simplicial
-        # mode), so the sign of D decides; supernodal mode raises instead.
-        from sksparse.cholmod import CholmodError, cholesky  # type: ignore
-
+    backend = _cholesky_backend()
+    if backend is not None:
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("error")
-                d = cholesky(sp.csc_matrix(M)).D()
-        except (CholmodError, Warning) as exc:
+            factorize(sp.csc_matrix(M), spd=True, backend=backend)
+        except NumericalError as exc:
             raise InputError(f"{path}: {what} is not positive definite ({exc})") from exc
-        if np.any(d <= 0):
-            raise InputError(f"{path}: {what} is not positive definite (a pivot of its L D L^T is {d.min():.3e})")
         return
     if n <= DENSE_CHECK_MAX:
         try:

@@ -86,7 +86,7 @@ def natural_frequencies(
         is positive definite (use a small negative value for an unconstrained body).
     return_modes : bool
         Also return the mode shapes.
-    backend : {"auto", "cholmod", "splu"}
+    backend : {"auto", "cholmod", "cvxopt", "splu"}
         Factorisation of ``K − σ M``.
     progress : callable, optional
 

@@ -271,7 +271,7 @@ class DiscreteSystem:
     Parameters
     ----------
     model : DescriptorModel
-    backend : {"auto", "cholmod", "splu"}
+    backend : {"auto", "cholmod", "cvxopt", "splu"}
         Sparse factorisation backend (``softtrack_cli.model.linsolve``). Complex shifted
         systems always use SuperLU.
 

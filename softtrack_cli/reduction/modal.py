@@ -105,7 +105,7 @@ def lowest_modes(
     shift : float, rad²/s²
         Shift ``s`` of the shift-invert operator ``(K − sM)⁻¹`` (factorised once, Cholesky
         when ``s`` is below the lowest eigenvalue).
-    backend : {"auto", "cholmod", "splu"}
+    backend : {"auto", "cholmod", "cvxopt", "splu"}
     tol : float
         ARPACK tolerance.
     seed : int

@@ -488,7 +488,7 @@ class FullOrderPlant:
             Control period.
         substeps, rho_inf : optional
             Defaults of :mod:`softtrack_cli.simulate.plant`.
-        backend : {"auto", "cholmod", "splu"}
+        backend : {"auto", "cholmod", "cvxopt", "splu"}
         load : (n, 3) sparse or None
             Load matrix of the external force (:func:`point_load`, :func:`region_load`).
         force_basis : (3, q) float or None

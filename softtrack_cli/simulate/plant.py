@@ -55,8 +55,8 @@ count only), and each thread of a pool that lives with the plant (:meth:`Accurat
 runs the whole substep loop on its own slice. That pays only when the solves run at the same
 time, i.e. when the factorisation backend releases the GIL while it solves (SciPy's SuperLU
 does: two threads stepping 4 or 7 trunk columns (n = 4551) ran 1.4× as fast as one).
-CHOLMOD through scikit-sparse 0.4.16 holds it: two threads solving two halves took as long as
-one thread solving both, and a 4-column solve costs less than two 2-column ones, so on two
+CHOLMOD through scikit-sparse 0.4.16 holds it, and so does cvxopt's (its solve also takes the
+columns one at a time): two threads solving two halves took as long as one thread solving both, and a 4-column solve costs less than two 2-column ones, so on two
 free cores threaded trunk steps of 2–7 columns were 3–60 % slower than one thread, whether
 the threads split the solves or shared one solve and split only the sparse products. With
 such a backend a step therefore stays in the calling thread (:data:`GIL_FREE_SOLVE_BACKENDS`,
@@ -111,7 +111,7 @@ PROGRESS_EVERY: int = 25
 THREAD_MIN_WORK: int = 2048
 
 #: Factorisation backends whose solve releases the GIL, so that threads can solve their own
-#: column slices at the same time (SuperLU in SciPy does; scikit-sparse 0.4.16 calls
+#: column slices at the same time (SuperLU in SciPy does; scikit-sparse 0.4.16 and cvxopt call
 #: cholmod_solve holding it). With any other backend a step does not use threads (module notes).
 GIL_FREE_SOLVE_BACKENDS: frozenset[str] = frozenset({"splu"})
 
@@ -379,7 +379,7 @@ class AccuratePlant:
         Generalised-α steps per period, ``Δt = h / substeps``.
     rho_inf : float in [0, 1]
         Spectral radius at infinity ``ρ∞`` (see :func:`generalized_alpha_parameters`).
-    backend : {"auto", "cholmod", "splu"}
+    backend : {"auto", "cholmod", "cvxopt", "splu"}
         Sparse factorisation backend (``softtrack_cli.model.linsolve``).
     rayleigh : (a_M, a_K) or None, (1/s, s)
         When ``D = a_M M + a_K K`` (checked to ``RAYLEIGH_RTOL``), each substep needs one
