@@ -2,11 +2,13 @@
 
 - The column split is a fixed function of (k, threads); with a backend whose solve releases
   the GIL (SuperLU) two threads give the one-thread states to rounding, on a 3-D FEM beam
-  large enough for the threads to be used; with CHOLMOD (GIL held) a step never splits.
+  large enough for the threads to be used; with CHOLMOD (scikit-sparse or cvxopt: GIL held)
+  a step never splits.
 - The pool lives with the plant: created once, stopped by close(), ``with`` and garbage
   collection; a worker's error reaches the caller only after every slice has finished.
 - A run whose pushes share one direction needs one load column: the same closed loop as with
-  the three columns of the marker (bit for bit on the stepped plant).
+  the three columns of the marker, to rounding (the two plants solve and sum with different
+  column counts).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 import pytest
 
 from softtrack_cli.errors import InputError
-from softtrack_cli.model.linsolve import HAVE_CHOLMOD
+from softtrack_cli.model.linsolve import installed_backends
 from softtrack_cli.simulate import plant as plant_module
 from softtrack_cli.simulate.closed_loop import (
     ActuatorLimits,
@@ -43,6 +45,26 @@ from test_closed_loop import H, PUSH_RADIUS, beam, build_loop
 THREADS_RTOL = 1e-10
 
 POOL_PREFIX = "softtrack-plant"
+
+
+#: One load column against three, relative to the largest |value| of the run. The two plants
+#: add the same nonzero terms (the dropped load columns carry exact zeros), but not with the
+#: same widths: ``Z = M⁻¹[Hᵀ L_f]`` is solved with m + 1 or m + 3 right-hand sides, which a
+#: multi-column solve may round differently per column (BLAS blocking), and the impulse
+#: responses are sampled with 5 or 7 columns. Each period therefore differs by a few ulps
+#: (ε = 1.1e-16) of its terms (κ(M) ≈ 17 on this beam: the solves lose nothing that counts),
+#: and the stable loop carries that forward through its gains (L_i amplifies it most in u).
+#: Measured over the 117 periods: up to 1.1e-12 (u, cholespy), 3.6e-13 to 7.5e-13 (SuperLU),
+#: 0 stepped with CHOLMOD's supernodal solves, up to 1e-12 by impulse responses. A push given
+#: to the wrong column, or scaled twice by the basis, is an O(1) difference.
+SAME_RUN_RTOL = 1e-10
+
+
+def assert_same_run(actual: np.ndarray, desired: np.ndarray, name: str) -> None:
+    scale = np.abs(desired).max()
+    assert scale > 0, name
+    np.testing.assert_allclose(actual, desired, rtol=0, atol=SAME_RUN_RTOL * scale, err_msg=name)
+
 
 
 def pool_threads() -> set[int]:
@@ -105,10 +127,12 @@ def test_two_threads_give_the_one_thread_states(fem_beam):
     two.close()
 
 
-@pytest.mark.skipif(not HAVE_CHOLMOD, reason="scikit-sparse (CHOLMOD) not installed")
-def test_cholmod_steps_stay_in_the_calling_thread(fem_beam):
-    """scikit-sparse holds the GIL while CHOLMOD solves: threads would only add work."""
-    plant = make_plant(fem_beam, 2, backend="cholmod")
+@pytest.mark.parametrize("backend", [b for b in installed_backends()
+                                     if b not in plant_module.GIL_FREE_SOLVE_BACKENDS])
+def test_steps_stay_in_the_calling_thread_when_the_solve_holds_the_gil(fem_beam, backend):
+    """CHOLMOD through scikit-sparse or cvxopt holds the GIL while it solves: threads would
+    only add work."""
+    plant = make_plant(fem_beam, 2, backend=backend)
     assert plant.threads == 2 and not plant.uses_threads
     assert plant.column_split(7) == [slice(0, 7)]
     before = pool_threads()
@@ -188,7 +212,7 @@ def loop():
 
 def test_one_load_column_is_the_three_column_push(loop):
     """A push along y through L_f e_y alone: the closed loop and the baseline of the
-    three-column plant, bit for bit when stepped, to rounding by impulse responses."""
+    three-column plant, to rounding, stepped and by impulse responses."""
     mesh, mech, red, design = loop
     load = region_load(mesh.nodes, mech.free_dofs, mesh.markers[0].point, PUSH_RADIUS)
     limits = ActuatorLimits.from_mechanical(mech)
@@ -198,21 +222,25 @@ def test_one_load_column_is_the_three_column_push(loop):
     three = FullOrderPlant.accurate(mech, H, load=load, W=red.W)
     one = FullOrderPlant.accurate(mech, H, load=load, force_basis=basis, W=red.W)
     assert (three.n_force, one.n_force) == (3, 1)
+    # exact by construction: the one-column plant's input matrix is the three-column one's
+    # with the x and z load rows dropped (L_f e_y picks a column)
+    B3, B1 = three.stepper._H.toarray(), one.stepper._H.toarray()
+    np.testing.assert_array_equal(B1, B3[[*range(mech.m), mech.m + 1]] * np.r_[np.ones(mech.m), basis[1]][:, None])
     a, b = run_scenario(sc, design, three, limits), run_scenario(sc, design, one, limits)
     assert a.saturation.any() and np.abs(a.force).max() > 0
-    for name in ("y_t", "y_m", "u", "x_r", "force"):
-        np.testing.assert_array_equal(getattr(b, name), getattr(a, name))
+    for name in ("y_t", "y_m", "u", "x_r"):
+        assert_same_run(getattr(b, name), getattr(a, name), name)
+    np.testing.assert_array_equal(b.force, a.force)  # the series itself, no arithmetic
+    np.testing.assert_array_equal(b.saturation, a.saturation)
     G = static_gain(mech)
-    np.testing.assert_array_equal(run_baseline(sc, one, limits, G).y_t,
-                                  run_baseline(sc, three, limits, G).y_t)
+    assert_same_run(run_baseline(sc, one, limits, G).y_t, run_baseline(sc, three, limits, G).y_t, "baseline")
     fast3 = ImpulseResponsePlant.from_plant(three, tol=1e-10)
     fast1 = ImpulseResponsePlant.from_plant(one, tol=1e-10)
     assert fast1.markov.shape[2] == mech.m + 1 and fast3.markov.shape[2] == mech.m + 3
     np.testing.assert_array_equal(fast1.force_basis, basis)
     c, d = run_scenario(sc, design, fast3, limits), run_scenario(sc, design, fast1, limits)
-    for name in ("y_t", "x_r"):  # solves of 5 and 3 columns round differently
-        ref = getattr(c, name)
-        np.testing.assert_allclose(getattr(d, name), ref, rtol=0, atol=1e-11 * np.abs(ref).max())
+    for name in ("y_t", "x_r"):
+        assert_same_run(getattr(d, name), getattr(c, name), name)
     np.testing.assert_array_equal(d.saturation, c.saturation)
     # a push outside the plant's directions is refused, not dropped
     side = push_on_target(mech.tracked_names, [0, 5e-4, 0], [0.05, 0, 0], H, settle=0.2,
