@@ -4,7 +4,8 @@
 #
 #   make                 the default trunk, as far as the pipeline goes
 #   make CONFIG=configs/beam.yaml
-#   make test            the test suite (what CI runs)
+#   make test            the test suite without the slow reproduction runs (before a commit)
+#   make test-all        every test, the slow trunk reproduction runs included
 #   make bench           the benchmarks
 
 PYTHON    ?= python
@@ -13,7 +14,7 @@ CONFIG    ?= configs/trunk.yaml
 NAME      := $(basename $(notdir $(CONFIG)))
 OUT       ?= build/$(NAME)
 
-.PHONY: all test test-fast bench clean
+.PHONY: all test test-all bench clean
 
 all: $(OUT)/simulation.h5 $(OUT)/certificate.h5
 
@@ -47,13 +48,14 @@ $(OUT)/certificate.h5 $(OUT)/certificate.yaml &: $(OUT)/controller.h5 $(OUT)/bou
 $(OUT)/simulation.h5 $(OUT)/metrics.yaml &: $(OUT)/controller.h5 $(OUT)/bound.h5 $(OUT)/model.h5 $(CONFIG)
 	$(SOFTTRACK) simulate $(CONFIG) --out $(OUT)
 
-# every test, the slow trunk reproduction runs included (what CI runs)
+# the suite without the tests marked slow (pyproject's addopts deselects them): what a
+# contributor runs before every commit, and what CI runs on the README's install
 test:
-	$(PYTHON) -m pytest -q -n 2 -m "slow or not slow"
-
-# the fast default suite only
-test-fast:
 	$(PYTHON) -m pytest -q -n 2
+
+# every test, the slow trunk reproduction runs included (CI runs it on the full install)
+test-all:
+	$(PYTHON) -m pytest -q -n 2 -m "slow or not slow"
 
 bench:
 	$(PYTHON) bench/bench_assemble.py

@@ -59,8 +59,10 @@ BACKENDS: tuple[str, ...] = ("cholmod", "cvxopt", "splu")
 
 #: Cholesky backends in the order ``"auto"`` prefers them for real SPD matrices. scikit-sparse
 #: first: with the system's OpenBLAS its multi-column solves take all columns at once (4
-#: columns on the trunk: 0.83 ms against cvxopt's 1.24 ms), where cvxopt solves them one by
-#: one; its factorisations are as fast (bench/bench_linsolve.py).
+#: columns on the trunk: 0.83 ms against cvxopt's 1.24 ms; 7 on a 31k-DOF trunk: 37 ms
+#: against 99 ms), where cvxopt solves them one by one; the factorisations are as fast
+#: (bench/bench_linsolve.py). On the trunk pipeline the two took the same CPU time (paired
+#: runs, ratio 1.01), so the order matters for larger models only.
 CHOLESKY_PREFERENCE: tuple[str, ...] = ("cholmod", "cvxopt")
 
 _INSTALLED = {"cholmod": HAVE_CHOLMOD, "cvxopt": HAVE_CVXOPT, "splu": True}
