@@ -75,32 +75,25 @@ from ..errors import ConfigError, InputError
 from ..fem.types import MechanicalModel, TensionLimits
 from ..lmi.loop import LoopDesign
 from ..reduction.types import ReducedModel
+# the per-sample controller, its anti-windup and limits live in the runtime (one home)
+from ..runtime import (  # noqa: F401  (re-exported: simulate's names for them)
+    ANTI_WINDUP_MODES,
+    DEFAULT_ANTI_WINDUP,
+    DEFAULT_BACK_CALCULATION_GAIN,
+    PINV_RTOL,
+    SATURATION_TOL,
+    Controller,
+    ControllerBundle,
+    anti_windup_gain,
+    clip_command,
+)
+from ..runtime import conditional_increment as _conditional_increment  # noqa: F401
 from .plant import ImpulsePrefix, PlantState, mechanical_energy
-
-#: The anti-windup modes of the integrator (module docstring).
-ANTI_WINDUP_MODES = ("back-calculation", "conditional", "none")
-
-#: Default anti-windup mode. Back-calculation keeps integrating the directions that are not
-#: saturated and pulls a saturated command back to its limit; conditional integration is
-#: the alternative (module docstring).
-DEFAULT_ANTI_WINDUP = "back-calculation"
-
-#: Default back-calculation gain ``k_aw``: 1 resets the saturated part of the integral action
-#: in one sample (deadbeat). Values in (0, 2) keep the correction itself stable; smaller
-#: values let the command stay beyond the limit for ~1/k_aw samples.
-DEFAULT_BACK_CALCULATION_GAIN = 1.0
-
-#: A cable counts as saturated when its command is beyond a limit by more than this (N):
-#: well below any meaningful tension, well above rounding of ``λ0 + u``.
-SATURATION_TOL = 1e-12
 
 #: Relative residual under which the tracked rows are taken as combinations of the
 #: measured rows (``C_t = T C_m``), so that measurement noise reaches the tracked outputs
 #: consistently (the same sensor), rather than as independent noise.
 TRACKED_FROM_MEASURED_RTOL = 1e-9
-
-#: Relative tolerance of the pseudo-inverses of the anti-windup (rank decisions on L_i).
-PINV_RTOL = 1e-10
 
 #: Progress is reported every this many samples.
 PROGRESS_EVERY = 25
@@ -190,11 +183,7 @@ class ActuatorLimits(TensionLimits):
         flags : (m,) int8
             −1 at ``λ_min``, +1 at ``λ_max``, 0 inside.
         """
-        lo, hi = self.u_min, self.u_max
-        flags = np.zeros(u.shape, dtype=np.int8)
-        flags[u < lo - SATURATION_TOL] = -1
-        flags[u > hi + SATURATION_TOL] = 1
-        return np.clip(u, lo, hi), flags
+        return clip_command(u, self.u_min, self.u_max)
 
 
 def point_load(mech: MechanicalModel, marker: str = "tip") -> sp.csr_matrix:
@@ -960,23 +949,6 @@ def _noise_model(plant, noise_std) -> tuple[np.ndarray | None, np.ndarray | None
     return std, Tmap
 
 
-def anti_windup_gain(L_i: np.ndarray, gain: float = DEFAULT_BACK_CALCULATION_GAIN) -> np.ndarray:
-    """``K_aw = −k_aw L_i⁺``, (p_t, m): back-calculation of the integrator (module docstring)."""
-    return -float(gain) * np.linalg.pinv(L_i, rcond=PINV_RTOL)
-
-
-def _conditional_increment(delta: np.ndarray, L_i: np.ndarray, flags: np.ndarray) -> np.ndarray:
-    """Drop the part of the integrator increment that drives saturated cables further."""
-    if not np.any(flags):
-        return delta
-    du = -L_i @ delta  # change of the next command
-    outward = (flags * du) > 0
-    if not np.any(outward):
-        return delta
-    LS = L_i[outward]
-    return delta - np.linalg.pinv(LS, rcond=PINV_RTOL) @ (LS @ delta)
-
-
 def simulate_closed_loop(
     design: LoopDesign,
     plant,
@@ -1058,13 +1030,12 @@ def simulate_closed_loop(
     std, Tmap = _noise_model(plant, noise_std)
     rng = np.random.default_rng(seed)
 
-    A_o, B_o, C_o, K_o = design.A_o, design.B_o, design.C_o, design.K_o
-    A_s, B_s, C_s = design.A_s, design.B_s, design.C_s
-    L, L_star, L_i = design.L, design.L_star, design.L_i
-    N_ff = design.feedforward if feedforward else None
-    K_aw = anti_windup_gain(L_i, back_calculation_gain) if anti_windup == "back-calculation" else None
+    # the controller is the runtime's (softtrack_cli/runtime.py): what runs on the robot runs here
+    bundle = ControllerBundle.from_loop(design, limits, feedforward=feedforward, anti_windup=anti_windup,
+                                        back_calculation_gain=back_calculation_gain)
+    controller = Controller(bundle)
 
-    p_m = C_o.shape[0]
+    p_m = design.C_o.shape[0]
     y_t = np.empty((T + 1, p_t))
     y_m = np.empty((T + 1, p_m))
     y_ms = np.empty((T + 1, p_m))
@@ -1077,9 +1048,6 @@ def simulate_closed_loop(
     x_r_hist = None
 
     state = plant.initial()
-    xi = np.zeros(n_o)
-    x_star = np.zeros(r)
-    x_i = np.zeros(p_t)
     xr0 = plant.reduced_state(state)
     if xr0 is not None:
         x_r_hist = np.empty((T + 1, xr0.size))
@@ -1094,30 +1062,19 @@ def simulate_closed_loop(
         else:
             ym_s, yt_s = ym, yt
         y_ms[k] = ym_s
-        y_ref[k] = C_s @ x_star
-        x_i_hist[k] = x_i
-        xi_hist[k] = xi
+        y_ref[k] = controller.reference_output()
+        x_i_hist[k] = controller.integrator
+        xi_hist[k] = controller.observer_state
         if x_r_hist is not None:
             x_r_hist[k] = plant.reduced_state(state)
         if k == T:
             break
-        # control law (15), (20)
-        x_hat, d_hat = xi[:r], xi[r:r + m]
-        u = -L_star @ x_star - L @ x_hat - d_hat - L_i @ x_i
-        if N_ff is not None:
-            u = u + N_ff @ s_star[k]
-        ub, flags = limits.clip(u)
-        u_cmd[k], u_app[k], sat[k] = u, ub, flags
-        # plant, observer (11) with the applied input, reference (9), integrator (20)
-        state = plant.step(state, ub, forces[k] if plant.n_force else None)
-        xi = A_o @ xi + B_o @ ub + K_o @ (ym_s - C_o @ xi)
-        delta = yt_s - y_ref[k]
-        if anti_windup == "back-calculation":
-            delta = delta + K_aw @ (ub - u)
-        elif anti_windup == "conditional":
-            delta = _conditional_increment(delta, L_i, flags)
-        x_i = x_i + delta
-        x_star = A_s @ x_star + B_s @ s_star[k]
+        # one sample of the controller: law (15), (20), limits, observer (11) fed the applied
+        # input, integrator (20) with anti-windup, reference (9)
+        controller.step_with_s_star(ym_s, s_star[k], tracked=yt_s)
+        rec = controller.last
+        u_cmd[k], u_app[k], sat[k] = rec.command, rec.applied, rec.saturation
+        state = plant.step(state, rec.applied, forces[k] if plant.n_force else None)
         if progress is not None and (k + 1) % PROGRESS_EVERY == 0:
             progress("closed loop", (k + 1) / T)
     if progress is not None:
@@ -1128,7 +1085,7 @@ def simulate_closed_loop(
         x_i=x_i_hist, x_hat=xi_hist[:, :r], d_hat=xi_hist[:, r:r + m], x_r=x_r_hist,
         force=forces, h=h,
         info={"mode": "closed-loop", "anti_windup": anti_windup,
-              "back_calculation_gain": float(back_calculation_gain) if K_aw is not None else None,
+              "back_calculation_gain": float(back_calculation_gain) if bundle.K_aw is not None else None,
               "feedforward": bool(feedforward), "noise_std": None if std is None else std.tolist(),
               "seed": int(seed), "plant": getattr(plant, "kind", "reduced"),
               "push": None if push is None else {"force": push.force.tolist(), "start": push.start,
