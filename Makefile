@@ -15,7 +15,7 @@ OUT       ?= build/$(NAME)
 
 .PHONY: all test test-fast bench clean
 
-all: $(OUT)/simulation.h5 $(OUT)/certificate.h5
+all: $(OUT)/simulation.h5 $(OUT)/certificate.h5 $(OUT)/export.h5
 
 # softtrack's own sources: an artifact written by other code is stale (docs/artifacts.md)
 SOURCES   := $(wildcard softtrack_cli/*.py softtrack_cli/*/*.py)
@@ -46,6 +46,10 @@ $(OUT)/certificate.h5 $(OUT)/certificate.yaml &: $(OUT)/controller.h5 $(OUT)/bou
 # simulate continues bound's impulse response of the cables (same accurate plant)
 $(OUT)/simulation.h5 $(OUT)/metrics.yaml &: $(OUT)/controller.h5 $(OUT)/bound.h5 $(OUT)/model.h5 $(CONFIG)
 	$(SOFTTRACK) simulate $(CONFIG) --out $(OUT)
+
+# the controller bundle for a robot (softtrack export CONFIG --format c|matlab|sofa|ros2 for more)
+$(OUT)/export.h5 $(OUT)/controller_bundle.json &: $(OUT)/certificate.h5 $(OUT)/controller.h5 $(OUT)/model.h5 $(CONFIG)
+	$(SOFTTRACK) export $(CONFIG) --out $(OUT)
 
 # every test, the slow trunk reproduction runs included (what CI runs)
 test:

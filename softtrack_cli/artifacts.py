@@ -53,6 +53,7 @@ ARTIFACT_FILES: dict[str, str] = {
     "synth-controller": "controller.h5",
     "certify": "certificate.h5",
     "simulate": "simulation.h5",
+    "export": "export.h5",
 }
 
 

@@ -1,8 +1,9 @@
 """Regenerated gains and certificate against committed ones (``softtrack run --check DIR``).
 
-A design committed to a repository (``DIR/gains.yaml`` and ``DIR/certificate.yaml``) is
-checked in CI by regenerating the pipeline and comparing, entry by entry, within the
-tolerances of the config's ``check`` section (docs/ci.md):
+A design committed to a repository (``DIR/gains.yaml``, ``DIR/certificate.yaml`` and the
+controller bundle ``DIR/controller_bundle.json``, what goes on the robot) is checked in CI by
+regenerating the pipeline and comparing, entry by entry, within the tolerances of the
+config's ``check`` section (docs/ci.md):
 
 - a matrix (a list of lists of numbers) by its relative change in the Frobenius norm,
   ``‖new − old‖_F / ‖old‖_F``; a scalar by ``|new − old| / |old|``. An entry that is
@@ -38,10 +39,13 @@ from .artifacts import atomic_target
 from .config import CheckSection
 from .errors import ArtifactError, InputError, SofttrackError
 
-#: The two committed files, by name (what ``synth-controller`` and ``certify`` write).
+#: The committed files, by name (what ``synth-controller``, ``certify`` and ``export`` write).
 GAINS_FILE = "gains.yaml"
 CERTIFICATE_FILE = "certificate.yaml"
-CHECKED_FILES = (GAINS_FILE, CERTIFICATE_FILE)
+BUNDLE_FILE = "controller_bundle.json"
+CHECKED_FILES = (GAINS_FILE, CERTIFICATE_FILE, BUNDLE_FILE)
+#: The artifact each checked file is a side file of, and the stage that writes it.
+SOURCE_STAGE = {GAINS_FILE: "synth-controller", CERTIFICATE_FILE: "certify", BUNDLE_FILE: "export"}
 
 #: Entries (dotted paths, ``*`` matches one key) that legitimately differ between runs.
 IGNORED: dict[str, tuple[str, ...]] = {
@@ -55,6 +59,9 @@ IGNORED: dict[str, tuple[str, ...]] = {
         "full_order.*.plant_share", "full_order.*.controller_share",  # eigenvector shares: ill-conditioned
         "full_order.*.residual",  # ARPACK residual, at rounding level
     ),
+    # the bundle repeats the gains and the verdict (compared); its version, upstream hashes and
+    # header text change with any tool upgrade
+    BUNDLE_FILE: ("_about", "softtrack_version", "provenance"),
 }
 
 #: Which tolerance of the ``check`` section a numeric entry uses: the first matching
@@ -62,6 +69,7 @@ IGNORED: dict[str, tuple[str, ...]] = {
 TOLERANCE_OF: dict[str, tuple[tuple[str, str], ...]] = {
     GAINS_FILE: (("*", "gains_rtol"),),
     CERTIFICATE_FILE: (("full_order.*.spectral_radius", "spectral_radius_rtol"), ("*", "iss_rtol")),
+    BUNDLE_FILE: (("*", "gains_rtol"),),
 }
 
 #: Characters of a non-numeric value shown in the diff before it is cut.
@@ -221,8 +229,8 @@ def require_committed(committed_dir: Path) -> None:
             raise InputError(f"{committed_dir / name}: committed {name} not found (--check {committed_dir}); {hint}")
 
 
-def load_committed(committed_dir: Path) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The committed gains and certificate of ``committed_dir``.
+def load_committed(committed_dir: Path) -> tuple[dict[str, Any], ...]:
+    """The committed files of ``committed_dir``, in the order of :data:`CHECKED_FILES`.
 
     Raises
     ------
@@ -230,21 +238,21 @@ def load_committed(committed_dir: Path) -> tuple[dict[str, Any], dict[str, Any]]
         The folder or a file is missing, unreadable or not a mapping (located).
     """
     require_committed(committed_dir)
-    gains, cert = (load_document(Path(committed_dir) / name, f"committed {name}") for name in CHECKED_FILES)
-    return gains, cert
+    return tuple(load_document(Path(committed_dir) / name, f"committed {name}") for name in CHECKED_FILES)
 
 
-def load_regenerated(out_dir: Path) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The regenerated gains and certificate, checked to belong to the artifacts beside them.
+def load_regenerated(out_dir: Path) -> tuple[dict[str, Any], ...]:
+    """The regenerated files, checked to belong to the artifacts beside them.
 
-    ``gains.yaml`` and ``certificate.yaml`` are side files of ``controller.h5`` and
-    ``certificate.h5``; a file left over from another run (or edited by hand) would make the
-    comparison meaningless, so its recorded provenance (gains) or its text (certificate)
-    must match the artifact.
+    ``gains.yaml``, ``certificate.yaml`` and ``controller_bundle.json`` are side files of
+    ``controller.h5``, ``certificate.h5`` and ``export.h5``; a file left over from another
+    run (or edited by hand) would make the comparison meaningless, so its recorded
+    provenance (gains) or its text (certificate, bundle) must match the artifact.
 
     Returns
     -------
-    gains, certificate : dict
+    tuple of dict
+        In the order of :data:`CHECKED_FILES`.
 
     Raises
     ------
@@ -254,11 +262,10 @@ def load_regenerated(out_dir: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     from .artifacts import artifact_path, open_artifact
 
     out_dir = Path(out_dir)
-    controller = open_artifact(artifact_path(out_dir, "synth-controller"), "synth-controller")
-    certificate = open_artifact(artifact_path(out_dir, "certify"), "certify")
+    arts = {name: open_artifact(artifact_path(out_dir, stage), stage) for name, stage in SOURCE_STAGE.items()}
     docs = []
-    for name, art in ((GAINS_FILE, controller), (CERTIFICATE_FILE, certificate)):
-        path = out_dir / name
+    for name in CHECKED_FILES:
+        path, art = out_dir / name, arts[name]
         if not path.is_file():
             raise ArtifactError(f"{path}: regenerated {name} not found beside {art.path.name}; "
                                 f"rerun with --force to rewrite it")
@@ -266,14 +273,17 @@ def load_regenerated(out_dir: Path) -> tuple[dict[str, Any], dict[str, Any]]:
             docs.append(load_document(path, f"regenerated {name}"))
         except InputError as exc:
             raise ArtifactError(f"{exc}; rerun with --force to rewrite it") from None
-    gains, cert = docs
-    if gains.get("provenance") != dict(controller.upstream):
+    controller, certificate, export = arts[GAINS_FILE], arts[CERTIFICATE_FILE], arts[BUNDLE_FILE]
+    if docs[0].get("provenance") != dict(controller.upstream):
         raise ArtifactError(f"{out_dir / GAINS_FILE}: does not belong to {controller.path.name} "
                             "(its provenance differs); rerun with --force to rewrite it")
     if (out_dir / CERTIFICATE_FILE).read_text() != certificate.read("record_yaml"):
         raise ArtifactError(f"{out_dir / CERTIFICATE_FILE}: differs from the record in "
                             f"{certificate.path.name}; rerun with --force to rewrite it")
-    return gains, cert
+    if (out_dir / BUNDLE_FILE).read_text() != export.read("bundle_json"):
+        raise ArtifactError(f"{out_dir / BUNDLE_FILE}: differs from the bundle in "
+                            f"{export.path.name}; rerun with --force to rewrite it")
+    return tuple(docs)
 
 
 # --------------------------------------------------------------------------------------
@@ -380,7 +390,7 @@ def compare_documents(file: str, committed: Mapping[str, Any], regenerated: Mapp
 
     Parameters
     ----------
-    file : {"gains.yaml", "certificate.yaml"}
+    file : {"gains.yaml", "certificate.yaml", "controller_bundle.json"}
         Which kind of document: it picks the ignored entries and the tolerances.
     committed, regenerated : mapping
         The loaded documents.
@@ -419,14 +429,15 @@ def compare_documents(file: str, committed: Mapping[str, Any], regenerated: Mapp
 
 
 def compare_dirs(committed_dir: Path, regenerated_dir: Path, tolerances: CheckSection) -> CheckResult:
-    """Load and compare both files of ``committed_dir`` with the regenerated ones.
+    """Load and compare the files of ``committed_dir`` with the regenerated ones.
 
     Parameters
     ----------
     committed_dir : Path
-        Holds the committed ``gains.yaml`` and ``certificate.yaml``.
+        Holds the committed files (:data:`CHECKED_FILES`).
     regenerated_dir : Path
-        The artifact folder of the run (with ``controller.h5`` and ``certificate.h5``).
+        The artifact folder of the run (with ``controller.h5``, ``certificate.h5`` and
+        ``export.h5``).
     tolerances : CheckSection
 
     Raises

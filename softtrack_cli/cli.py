@@ -90,10 +90,35 @@ def register_stages() -> None:
     from .stages import STAGES
 
     for stage, runner in STAGES.items():
-        _register(stage, runner.help)
+        if stage != "export":  # its own command below (formats, --allow-uncertified)
+            _register(stage, runner.help)
 
 
 register_stages()
+
+
+@app.command("export")
+def export_command(
+    config: Path = ConfigArg,
+    out: Optional[Path] = OutOpt,
+    force: bool = ForceOpt,
+    quiet: bool = QuietOpt,
+    verbose: bool = VerboseOpt,
+    formats: Optional[list[str]] = typer.Option(
+        None, "--format", metavar="FORMAT",
+        help="c, matlab, sofa or ros2 (repeat, or comma-separate, for several; default: the config's "
+        "export.formats); the files go beside controller_bundle.json"),
+    allow_uncertified: bool = typer.Option(
+        False, "--allow-uncertified",
+        help="export a design that is not certified for the robot (every file then says so)"),
+) -> None:
+    """The controller bundle (controller_bundle.json) and, with --format, C, MATLAB, SOFA or ROS 2 files."""
+    from .stages.export_stage import run_export
+    from .ui import Reporter
+
+    reporter = Reporter(quiet=quiet, verbose=verbose)
+    run_export(config, out_dir=out, force=force, reporter=reporter, formats=formats,
+               allow_uncertified=allow_uncertified)
 
 
 @app.command("run")
@@ -104,7 +129,7 @@ def run_command(
     quiet: bool = QuietOpt,
     verbose: bool = VerboseOpt,
     from_stage: Optional[str] = typer.Option(None, "--from", help="first stage to run (default: mesh)"),
-    until_stage: Optional[str] = typer.Option(None, "--until", help="last stage to run (default: certify)"),
+    until_stage: Optional[str] = typer.Option(None, "--until", help="last stage to run (default: export)"),
     check_dir: Optional[Path] = typer.Option(
         None, "--check", metavar="DIR",
         help="then compare gains.yaml and certificate.yaml with DIR's, within the config's check "

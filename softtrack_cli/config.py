@@ -869,6 +869,46 @@ class SimulateSection(_Section):
 
 
 # --------------------------------------------------------------------------------------
+# export (the controller for a robot)
+# --------------------------------------------------------------------------------------
+
+
+class SceneUnits(_Section):
+    """The units of the SOFA scene the exported SofaPython3 controller runs in (the bundle
+    and every other export are SI)."""
+
+    length: Literal[tuple(LENGTH_UNITS)] = Field("mm", description="scene length unit (SoftRobots scenes: mm)")
+    mass: Literal[tuple(MASS_UNITS)] = Field("kg", description="scene mass unit (SoftRobots scenes: kg, so forces in mN)")
+
+
+class ExportSection(_Section):
+    """Stage ``export`` (docs/runtime.md): the controller bundle ``controller_bundle.json``,
+    the shaped references of the scenarios, and the files of ``formats``. An uncertified
+    design is refused for any format unless ``allow_uncertified``."""
+
+    formats: list[Literal["c", "matlab", "sofa", "ros2"]] = Field(
+        [], description="files written beside the bundle: c (C99 header and source), matlab (.mat and a .m step), "
+        "sofa (a SofaPython3 controller), ros2 (a parameters YAML); `softtrack export --format` overrides it")
+    allow_uncertified: bool = Field(
+        False, description="export a design that is not certified for the robot (every file then says so in its header)")
+    references: bool = Field(
+        True, description="write controller_references.json: the shaped s* of every scenario, for the runtime's "
+        "step_with_s_star (the internal-row shaping is offline only)")
+    c_prefix: str = Field("softtrack", pattern=r"^[A-Za-z_][A-Za-z0-9_]*$",
+                          description="prefix of the C file names, types and functions")
+    ros2_node: str = Field("softtrack_controller", pattern=r"^[A-Za-z][A-Za-z0-9_]*$",
+                           description="the node name of the ROS 2 parameters file")
+    scene_units: SceneUnits = SceneUnits()
+
+    @field_validator("formats")
+    @classmethod
+    def _unique(cls, v: list[str]) -> list[str]:
+        if len(set(v)) != len(v):
+            raise ValueError(f"a format is listed twice: {v}")
+        return v
+
+
+# --------------------------------------------------------------------------------------
 # check (softtrack run --check DIR)
 # --------------------------------------------------------------------------------------
 
@@ -929,6 +969,7 @@ class PipelineConfig(_Section):
     controller: ControllerSection = ControllerSection()
     certify: CertifySection = CertifySection()
     simulate: SimulateSection = SimulateSection()
+    export: ExportSection = ExportSection()
     check: CheckSection = CheckSection()
 
     @model_validator(mode="before")

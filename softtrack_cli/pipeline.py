@@ -25,7 +25,8 @@ from .artifacts import artifact_path
 from .errors import ConfigError, InputError, SofttrackError
 from .stages import STAGES, StageFailed, run_stage
 
-ORDER = ("mesh", "assemble", "reduce", "bound", "synth-observer", "synth-controller", "simulate", "certify")
+ORDER = ("mesh", "assemble", "reduce", "bound", "synth-observer", "synth-controller", "simulate", "certify",
+         "export")
 
 
 def stage_range(first: str | None, last: str | None) -> list[str]:
@@ -293,7 +294,10 @@ def check_tables(result: Any, reporter: Any) -> None:
     from rich.markup import escape
     from rich.table import Table
 
-    for name in sorted({e.file for e in result.entries}, key=lambda f: f != "gains.yaml"):
+    from .check import CHECKED_FILES
+
+    order = {name: i for i, name in enumerate(CHECKED_FILES)}
+    for name in sorted({e.file for e in result.entries}, key=lambda f: order.get(f, len(order))):
         table = Table(
             title=f"check {name}: old = {result.committed_dir}, new = {result.regenerated_dir}; "
             "a matrix by its ‖·‖_F, its relative change ‖new − old‖_F / ‖old‖_F",

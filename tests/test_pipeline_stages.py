@@ -20,7 +20,8 @@ def reduced(tmp_path_factory):
     config = tmp / "beam.yaml"
     shutil.copy(CONFIGS / "beam.yaml", config)
     out = tmp / "out"
-    for stage in ("mesh", "assemble", "reduce", "bound", "synth-observer", "synth-controller", "certify", "simulate"):
+    for stage in ("mesh", "assemble", "reduce", "bound", "synth-observer", "synth-controller", "certify", "simulate",
+                  "export"):
         with pytest.raises(SystemExit) as info:
             main([stage, str(config), "--out", str(out), "-q"])
         assert info.value.code == 0, stage
@@ -207,7 +208,7 @@ def test_run_skips_up_to_date_stages_and_summarises(reduced, capsys):
         main(["run", str(config), "--out", str(out)])
     assert info.value.code == 0
     stdout = capsys.readouterr().out
-    assert stdout.count("is up to date") == 8 and "summary" in stdout and "certified for the robot" in stdout
+    assert stdout.count("is up to date") == 9 and "summary" in stdout and "certified for the robot" in stdout
     assert {p.name: p.stat().st_size for p in out.glob("*.h5")} == before
 
 

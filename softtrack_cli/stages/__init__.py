@@ -200,6 +200,7 @@ STAGES: dict[str, Stage] = {}
 def _load_stages() -> None:
     from . import (  # noqa: F401  (each registers itself, in pipeline order)
         mesh_stage, assemble_stage, reduce_stage, bound_stage, synth_stages, certify_stage, simulate_stage,
+        export_stage,
     )
 
 

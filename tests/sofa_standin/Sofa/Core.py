@@ -245,6 +245,19 @@ _COMPONENTS: dict[str, type[Object]] = {
 }
 
 
+class Controller(Object):
+    """``Sofa.Core.Controller``: a Python component; SOFA calls its ``on<Event>`` methods
+    (``onAnimateBeginEvent(event)``, ``event`` a dict with ``type``, ``isHandled``, ``dt``)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self._node = None  # set by Node.addObject
+        self.class_name = type(self).__name__
+        Base.__init__(self, kwargs.pop("name", type(self).__name__), kwargs)
+
+    def getContext(self) -> "Node":
+        return self._node
+
+
 def _make(node: "Node", class_name: str, kwargs: dict[str, Any]) -> Object:
     cls = _COMPONENTS.get(class_name)
     if cls is None:
@@ -281,7 +294,11 @@ class Node(Base):
         self._children.append(node)
         return node
 
-    def addObject(self, class_name: str, **kwargs: Any) -> Object:
+    def addObject(self, class_name: "str | Controller", **kwargs: Any) -> Object:
+        if isinstance(class_name, Controller):  # a Python controller instance
+            class_name._node = self
+            self._objects.append(class_name)
+            return class_name
         obj = _make(self, class_name, kwargs)
         self._objects.append(obj)
         return obj
@@ -352,6 +369,14 @@ class Node(Base):
         if data is None:
             raise ValueError(f"no data {path!r}")
         return data
+
+    def _dispatch(self, method: str, event: dict) -> None:
+        for obj in self._objects:
+            handler = getattr(type(obj), method, None)
+            if handler is not None:
+                handler(obj, event)
+        for child in self._children:
+            child._dispatch(method, event)
 
     def _init_tree(self) -> None:
         for obj in self._objects:
