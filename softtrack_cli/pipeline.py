@@ -361,6 +361,15 @@ def summary(out: Path, reporter: Any) -> None:
         rows.append(["full-order loop", f"ρ = {fo['design_model']['spectral_radius']:.4f} (design model), "
                      f"{fo['accurate_plant']['spectral_radius']:.4f} (accurate plant)"])
         rows.append(["verdict", "certified for the robot" if cert["certified_for_robot"] else f"NOT certified ({cert['verdict']})"])
+    if read("export", "bundle_json") is not None:
+        import json
+
+        doc = json.loads(read("export", "bundle_json"))
+        online = doc["shaping"]["online"]
+        rows.append(["controller bundle", f"{out / 'controller_bundle.json'}: s* "
+                     + (f"shaped on line ({doc['shaping']['preview']} sample of preview)" if online == "exact-inverse"
+                        else "= wanted" if online == "wanted-as-reference" else "offline only")
+                     + ("" if doc["certificate"]["certified_for_robot"] else "; NOT certified")])
     metrics_path = out / "metrics.yaml"
     if metrics_path.exists():
         import yaml

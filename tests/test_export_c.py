@@ -95,8 +95,24 @@ class CController:
     def step_with_s_star(self, measured, s_star, tracked=None):
         return self._call("step_with_s_star", measured, s_star, tracked)
 
+    def _doubles(self) -> np.ndarray:
+        """The struct's leading double fields, in order: xi, x_star, x_i, measured_offset,
+        command, applied, tension (a view on the C state)."""
+        b = self.b
+        count = b.n_observer + b.r + b.p_t + b.p_m + 3 * b.m
+        return np.frombuffer(self.state, dtype=np.float64, count=count)
+
     def observer_state(self) -> np.ndarray:
-        return np.frombuffer(self.state.raw, dtype=np.float64, count=self.b.n_observer)
+        return self._doubles()[:self.b.n_observer].copy()
+
+    def sync_from(self, py: Controller) -> None:
+        """Put the Python runtime's state into the C state."""
+        b, d = self.b, self._doubles()
+        n, r, pt, pm, m = b.n_observer, b.r, b.p_t, b.p_m, b.m
+        d[:n], d[n:n + r], d[n + r:n + r + pt] = py.observer_state, py.reference_state, py.integrator
+        o = n + r + pt + pm
+        if py.last is not None:
+            d[o + m:o + 2 * m], d[o + 2 * m:o + 3 * m] = py.last.applied, py.last.tension
 
 
 def make_bundle(design, mech, anti_windup="back-calculation", shaping_enabled=False):
@@ -107,37 +123,39 @@ def make_bundle(design, mech, anti_windup="back-calculation", shaping_enabled=Fa
     return bundle
 
 
-def run_both(bundle, so, mech, wanted, s_star=None, push=None, nan_at=None):
-    """One scenario in closed loop with the accurate plant: the plant follows the Python
-    runtime; the C controller gets the same measurements. ``push``: (load matrix, Push).
-    Returns the two tension series and the two observer states per sample."""
-    mesh_load = push
-    plant = FullOrderPlant.accurate(mech, H, load=mesh_load[0] if mesh_load else None)
-    py = Controller(bundle, on_invalid="hold")
-    cc = CController(so, bundle, hold=True)
+def run_both(bundle, so, mech, wanted, s_star=None, push=None, nan_at=None, prefix="softtrack"):
+    """One scenario in closed loop with the accurate plant and the Python runtime; at every
+    sample the C controller starts from the runtime's state and steps on the same
+    measurement. (Comparing two separate closed loops instead would also measure the loop's
+    amplification of rounding: the controller alone need not be stable, and while a cable
+    saturates its channel is open.) ``push``: (load matrix, Push). Returns the two tension
+    series and the two observer states after each sample."""
+    load, push = push if push else (None, None)
+    plant = FullOrderPlant.accurate(mech, H, load=load)
     state = plant.initial()
+    py = Controller(bundle, on_invalid="hold")
+    cc = CController(so, bundle, hold=True, prefix=prefix)
     T = wanted.shape[0] - 1 if s_star is None else s_star.shape[0]
-    forces = mesh_load[1].series(T, H) if mesh_load else np.zeros((T, 3))
+    forces = push.series(T, H) if push else np.zeros((T, 3))
     padded = np.vstack([wanted, np.repeat(wanted[-1:], bundle.preview + 1, axis=0)])
-    py_t, c_t, c_xi = [], [], []
+    py_t, c_t, xi = [], [], []
     for k in range(T):
-        ym, _ = plant.outputs(state)
-        ym = ym + bundle.measured.offset  # the sensors read from the undeformed rest
+        y = plant.outputs(state)[0] + bundle.measured.offset  # the sensors read from the undeformed rest
         if nan_at == k:
-            ym = ym.copy()
-            ym[1] = np.nan
+            y[1] = np.nan
+        cc.sync_from(py)
         if s_star is None:
-            lam = py.step(ym, padded[k + bundle.preview])
-            code, lam_c = cc.step(ym, padded[k + bundle.preview])
+            lam = py.step(y, padded[k + bundle.preview])
+            code, lam_c = cc.step(y, padded[k + bundle.preview])
         else:
-            lam = py.step_with_s_star(ym, s_star[k])
-            code, lam_c = cc.step_with_s_star(ym, s_star[k])
+            lam = py.step_with_s_star(y, s_star[k])
+            code, lam_c = cc.step_with_s_star(y, s_star[k])
         assert code == (1 if nan_at == k else 0), k
         py_t.append(lam)
         c_t.append(lam_c)
-        c_xi.append((py.observer_state.copy(), cc.observer_state().copy()))
+        xi.append((py.observer_state.copy(), cc.observer_state().copy()))
         state = plant.step(state, lam - bundle.pretension, forces[k] if plant.n_force else None)
-    return np.array(py_t), np.array(c_t), c_xi
+    return np.array(py_t), np.array(c_t), xi
 
 
 @pytest.fixture(scope="module")
@@ -156,7 +174,7 @@ def test_c_runs_a_model_following_scenario_with_a_push_as_python_does(mf, tmp_pa
 
     mesh, _ = beam()
     load = region_load(mesh.nodes, mech.free_dofs, mesh.markers[0].point, 0.008)
-    sc = push_on_target(mech.tracked_names, [0, 1e-3, 0], [0, 0.08, 0], H, settle=1.0, duration=0.6, after=1.0,
+    sc = push_on_target(mech.tracked_names, [0, 1e-3, 0], [0, 0.08, 0], H, settle=1.0, duration=0.6, after=6.0,
                         move_time=0.4)
     py, c, xi = run_both(bundle, so, mech, sc.wanted, push=(load, sc.push), nan_at=30)
     scale = float(np.max(bundle.tension_max))
@@ -183,23 +201,9 @@ def test_c_runs_the_decoupled_law_with_conditional_anti_windup_and_given_s_star(
     sc = push_on_target(mech.tracked_names, [0, 2e-3, 0], [0, 0.06, 0], H, settle=1.0, duration=0.6, after=1.0)
     s_star = reference_input(design, sc.wanted, limits)
     load = region_load(mesh.nodes, mech.free_dofs, mesh.markers[0].point, 0.008)
-    py = Controller(bundle)
-    cc = CController(so, bundle, prefix="beam")
-    plant = FullOrderPlant.accurate(mech, H, load=load)
-    state = plant.initial()
-    forces = sc.push.series(s_star.shape[0], H)
-    diffs, saturated = [], 0
-    for k in range(s_star.shape[0]):
-        ym, _ = plant.outputs(state)
-        ym = ym + bundle.measured.offset
-        lam = py.step_with_s_star(ym, s_star[k])
-        code, lam_c = cc.step_with_s_star(ym, s_star[k])
-        assert code == 0
-        diffs.append(np.max(np.abs(lam - lam_c)))
-        saturated += int(np.any(py.last.saturation))
-        state = plant.step(state, lam - bundle.pretension, forces[k])
-    assert saturated > 0
-    assert max(diffs) <= 1e-12 * float(np.max(bundle.tension_max))
+    py, c, _ = run_both(bundle, so, mech, sc.wanted, s_star=s_star, push=(load, sc.push), prefix="beam")
+    assert np.any(py <= bundle.tension_min + 1e-12) or np.any(py >= bundle.tension_max - 1e-12)
+    assert np.max(np.abs(py - c)) <= 1e-12 * float(np.max(bundle.tension_max))
     # the wanted-as-reference step is the same loop
     py2, cc2 = Controller(bundle), CController(so, bundle, prefix="beam")
     y = bundle.measured.offset + 1e-4
