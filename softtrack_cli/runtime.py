@@ -662,7 +662,9 @@ def read_bundle(path: str | Path) -> ControllerBundle:
 
 
 def write_bundle(path: str | Path, bundle: ControllerBundle) -> Path:
-    """Write :func:`bundle_text` to ``path`` through a temporary file and a rename."""
+    """Write :func:`bundle_text` to ``path`` through a temporary file and a rename (as
+    :func:`softtrack_cli.artifacts.write_text_atomic` does; that module needs h5py, the
+    runtime only numpy)."""
     import os
     import tempfile
 

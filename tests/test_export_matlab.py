@@ -15,7 +15,7 @@ import scipy.sparse as sp
 from scipy.io import loadmat
 
 from softtrack_cli.export.bundle import build_bundle
-from softtrack_cli.export.matlab import MAT_HEADER_TEXT, write_matlab
+from softtrack_cli.export.matlab import MAT_HEADER_TEXT, MATLAB_FILES, write_matlab
 from softtrack_cli.simulate.closed_loop import ActuatorLimits
 from test_runtime import mf_loop  # noqa: E402,F401  (fixture)
 
@@ -86,6 +86,7 @@ def test_the_whole_bundle_round_trips(exported):
 
 def test_the_files_are_deterministic_and_say_whether_certified(exported, tmp_path):
     bundle, red, mech, folder, paths = exported
+    assert [p.name for p in paths] == list(MATLAB_FILES)
     again = write(bundle, red, mech, tmp_path)
     for a, b in zip(paths, again):
         assert a.read_bytes() == b.read_bytes(), a.name

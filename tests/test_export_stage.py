@@ -76,9 +76,17 @@ def test_export_writes_every_format_beside_the_bundle(certified, capsys):
                 head = "\n".join(path.read_text().splitlines()[:3])
                 assert "certified for the robot" in head and "NOT CERTIFIED" not in head, name
     assert not [p.name for p in out.iterdir() if p.name.startswith(".")]  # no temporary left behind
+    from softtrack_cli.config import ExportSection
+    from softtrack_cli.stages.export_stage import format_files
+
+    assert {f: format_files(f, ExportSection()) for f in FILES} == FILES
     # same inputs: the stage is up to date, nothing is rewritten
     code, stdout, _ = run_cli(capsys, "export", str(config), "--out", str(out), "--format", "c,matlab,sofa,ros2")
     assert code == 0 and "is up to date" in stdout
+    # a deleted export file is written again
+    (out / "softtrack_sofa.py").unlink()
+    code, stdout, _ = run_cli(capsys, "export", str(config), "--out", str(out), "--format", "c,matlab,sofa,ros2")
+    assert code == 0 and "softtrack_sofa.py missing" in stdout and (out / "softtrack_sofa.py").is_file()
 
 
 def test_export_refuses_an_unknown_format(certified, capsys):

@@ -37,6 +37,11 @@ from ..errors import InputError
 MAX_CONDITIONAL_CABLES = 10
 
 
+def c_files(prefix: str) -> tuple[str, str]:
+    """The header's and the source's file names."""
+    return f"{prefix}_controller.h", f"{prefix}_controller.c"
+
+
 def _num(x: float) -> str:
     """A double as a C literal that reads back to the same double (shortest round trip)."""
     x = float(x)
@@ -351,7 +356,7 @@ int {p}_step({p}_state *s, const double *measured, const double *tracked, const 
 }}
 """
     folder = Path(folder)
-    h_path, c_path = folder / f"{p}_controller.h", folder / f"{p}_controller.c"
+    h_path, c_path = (folder / name for name in c_files(p))
     write_text_atomic(h_path, header)
     write_text_atomic(c_path, source)
     return [h_path, c_path]

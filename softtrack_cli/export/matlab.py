@@ -30,6 +30,10 @@ import numpy as np
 
 from ..artifacts import atomic_target
 
+#: The files written, in order.
+MATLAB_FILES = ("defaultMatrices.mat", "feedback.mat", "trackingMatrices.mat", "obsMatrices.mat",
+                "softtrack_controller.mat", "softtrack_init.m", "softtrack_step.m")
+
 #: Bytes of a MAT-file version 5 header's descriptive text (the rest: subsystem offset,
 #: version, endianness).
 MAT_HEADER_TEXT = 116

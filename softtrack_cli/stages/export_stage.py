@@ -165,6 +165,17 @@ def compute(ctx: StageContext) -> StageOutput:
     return StageOutput(payload=payload, summary=summary, side_files=side)
 
 
+def format_files(fmt: str, cfg) -> list[str]:
+    """The names of the files one export format writes (``cfg``: the ``export`` section)."""
+    from ..export.c_code import c_files
+    from ..export.matlab import MATLAB_FILES
+    from ..export.ros2 import params_file
+    from ..export.sofa import SOFA_FILE
+
+    return {"c": list(c_files(cfg.c_prefix)), "matlab": list(MATLAB_FILES), "sofa": [SOFA_FILE],
+            "ros2": [params_file(cfg.ros2_node)]}[fmt]
+
+
 def _write_format(fmt: str, bundle, ctx: StageContext, note: str) -> list[Path]:
     """The files of one export format (writers: :mod:`softtrack_cli.export`)."""
     cfg = ctx.config.export
@@ -240,6 +251,13 @@ def run_export(config_path: Path, *, out_dir: Path | None, force: bool, reporter
     if update:
         config = config.model_copy(update={"export": config.export.model_copy(update=update)})
     out = out_dir_for(config, Path(config_path), out_dir)
+    from ..runtime import BUNDLE_FILE
+
+    expected = [BUNDLE_FILE] + [name for fmt in config.export.formats for name in format_files(fmt, config.export)]
+    missing = [name for name in expected if not (out / name).is_file()]
+    if missing and not force and (out / "export.h5").is_file():
+        reporter.info(f"export: {', '.join(missing)} missing from {out}: writing the export again")
+        force = True
     return run_stage_for("export", config, base_dir, out, force=force, reporter=reporter)
 
 
