@@ -24,10 +24,19 @@ from softtrack_cli.errors import InputError
 from softtrack_cli.export.bundle import build_bundle
 from softtrack_cli.export.c_code import write_c
 from softtrack_cli.runtime import Controller, conditional_projections
-from softtrack_cli.simulate.closed_loop import ActuatorLimits, FullOrderPlant, region_load
+from softtrack_cli.simulate.closed_loop import (
+    ActuatorLimits,
+    FullOrderPlant,
+    region_load,
+)
 from softtrack_cli.simulate.scenarios import push_on_target, reference_input
 from test_closed_loop import H, build_loop  # noqa: E402
-from test_runtime import mf_loop  # noqa: E402,F401  (fixture)
+from test_runtime import model_following_loop  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def mf_loop():
+    return model_following_loop()
 
 
 def c_compiler() -> str | None:
@@ -166,7 +175,7 @@ def mf(mf_loop):
 def test_c_runs_a_model_following_scenario_with_a_push_as_python_does(mf, tmp_path):
     """Online shaping (S1), back-calculation, a push that saturates a cable, one NaN sample
     held: the C tensions match the runtime's to 1e-12 (relative to the tension range)."""
-    mech, red, design = mf
+    mech, _red, design = mf
     bundle = make_bundle(design, mech)
     assert bundle.shaping == "exact-inverse"
     so, header, source = build_library(bundle, tmp_path)
@@ -193,7 +202,7 @@ def test_c_runs_a_model_following_scenario_with_a_push_as_python_does(mf, tmp_pa
 def test_c_runs_the_decoupled_law_with_conditional_anti_windup_and_given_s_star(tmp_path):
     """The paper's law (s* = the wanted outputs), conditional integration (the C table of
     pseudo-inverses), s* given sample by sample."""
-    mesh, mech, red, design = build_loop()
+    mesh, mech, _red, design = build_loop()
     bundle = make_bundle(design, mech, anti_windup="conditional")
     assert bundle.shaping == "wanted-as-reference" and bundle.preview == 0
     so, _, _ = build_library(bundle, tmp_path, prefix="beam")
@@ -214,7 +223,7 @@ def test_c_runs_the_decoupled_law_with_conditional_anti_windup_and_given_s_star(
 
 
 def test_c_return_codes_without_hold(mf, tmp_path):
-    mech, red, design = mf
+    mech, _red, design = mf
     bundle = make_bundle(design, mech)
     so, _, _ = build_library(bundle, tmp_path)
     cc = CController(so, bundle, hold=False)
@@ -229,7 +238,7 @@ def test_c_return_codes_without_hold(mf, tmp_path):
 
 
 def test_c_export_refuses_conditional_without_its_table(mf, tmp_path):
-    mech, red, design = mf
+    mech, _red, design = mf
     bundle = make_bundle(design, mech, anti_windup="conditional")
     with pytest.raises(InputError, match="table of pseudo-inverses"):
         write_c(bundle, tmp_path, "x")

@@ -17,7 +17,12 @@ from scipy.io import loadmat
 from softtrack_cli.export.bundle import build_bundle
 from softtrack_cli.export.matlab import MAT_HEADER_TEXT, MATLAB_FILES, write_matlab
 from softtrack_cli.simulate.closed_loop import ActuatorLimits
-from test_runtime import mf_loop  # noqa: E402,F401  (fixture)
+from test_runtime import model_following_loop  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def mf_loop():
+    return model_following_loop()
 
 
 def write(bundle, red, mech, folder):

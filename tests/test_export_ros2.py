@@ -16,12 +16,17 @@ import yaml
 from softtrack_cli.export.bundle import build_bundle
 from softtrack_cli.export.ros2 import _float, write_ros2
 from softtrack_cli.simulate.closed_loop import ActuatorLimits
-from test_runtime import mf_loop  # noqa: E402,F401  (fixture)
+from test_runtime import model_following_loop  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def mf_loop():
+    return model_following_loop()
 
 
 @pytest.fixture(scope="module")
 def bundle(mf_loop):
-    mech, red, design = mf_loop
+    mech, _red, design = mf_loop
     b, _ = build_bundle(design, mech, ActuatorLimits.from_mechanical(mech), feedforward=None,
                         anti_windup="back-calculation", back_calculation_gain=1.0, shaping_enabled=False,
                         certified=True, verdict="robot", provenance={}, softtrack_version="0.1.0")

@@ -24,16 +24,21 @@ import numpy as np
 import pytest
 
 from softtrack_cli.export.bundle import build_bundle
-from softtrack_cli.export.sofa import SOFA_FILE, write_sofa
+from softtrack_cli.export.sofa import write_sofa
 from softtrack_cli.runtime import Controller, write_bundle
 from softtrack_cli.simulate.closed_loop import ActuatorLimits, FullOrderPlant
 from softtrack_cli.simulate.scenarios import point_to_point, shape_reference
 from test_closed_loop import H  # noqa: E402
-from test_runtime import mf_loop  # noqa: E402,F401  (fixture)
+from test_runtime import model_following_loop  # noqa: E402
 
 STANDIN = Path(__file__).resolve().parent / "sofa_standin"
 MM = 1e-3   # m per scene length unit
 MN = 1e-3   # N per scene force unit (mm, kg, s)
+
+
+@pytest.fixture(scope="module")
+def mf_loop():
+    return model_following_loop()
 
 
 @pytest.fixture()
@@ -49,7 +54,7 @@ def sofa(monkeypatch):
 
 @pytest.fixture(scope="module")
 def exported(mf_loop, tmp_path_factory):
-    mech, red, design = mf_loop
+    mech, _red, design = mf_loop
     bundle, _ = build_bundle(design, mech, ActuatorLimits.from_mechanical(mech), feedforward=None,
                              anti_windup="back-calculation", back_calculation_gain=1.0, shaping_enabled=False,
                              certified=True, verdict="robot", provenance={}, softtrack_version="0.1.0")
@@ -135,7 +140,7 @@ def closed_loop(sofa, module, bundle, mech, steps_per_period: int, T: int, **con
 
 
 def test_the_sofa_controller_drives_the_scene_as_the_runtime_does(sofa, exported):
-    mech, design, bundle, path = exported
+    mech, _design, bundle, path = exported
     module = load_module(path)
     assert module.CABLES == ("cable1", "cable2") and module.LENGTH_TO_M == MM and module.FORCE_TO_N == MN
     sc = point_to_point(mech.tracked_names, [[0, 1e-3, 0]], H, hold=1.5, move_time=0.4)
@@ -161,7 +166,7 @@ def test_the_sofa_controller_takes_a_reference_series_and_the_first_sample_as_op
 
 
 def test_the_sofa_controller_refuses_what_it_cannot_read(sofa, exported):
-    mech, design, bundle, path = exported
+    _mech, _design, _bundle, path = exported
     module = load_module(path)
     scene = Scene(sofa, H)
     with pytest.raises(ValueError, match="'tip.x' is neither a cable .* nor a coordinate of a given marker"):
@@ -175,7 +180,7 @@ def test_the_sofa_controller_refuses_what_it_cannot_read(sofa, exported):
 
 
 def test_the_generated_file_states_the_convention_and_the_verdict(exported):
-    _, _, bundle, path = exported
+    _, _, _bundle, path = exported
     text = path.read_text()
     assert text.startswith('"""softtrack controller for a SOFA scene: certified for the robot (test).')
     assert 'valueType "force"' in text and "value = tension × dt" in text

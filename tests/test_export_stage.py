@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -42,7 +41,7 @@ def certified(tmp_path_factory):
 
 
 def test_run_writes_the_bundle_of_the_certified_design(certified):
-    config, out, _ = certified
+    _config, out, _ = certified
     art = open_artifact(out / "export.h5", "export")
     assert (out / "controller_bundle.json").read_text() == art.read("bundle_json")
     bundle = read_bundle(out / "controller_bundle.json")
@@ -68,7 +67,7 @@ def test_export_writes_every_format_beside_the_bundle(certified, capsys):
     code, stdout, err = run_cli(capsys, "export", str(config), "--out", str(out), "--format", "c,matlab",
                                 "--format", "sofa", "--format", "ros2")
     assert code == 0, err
-    for fmt, names in FILES.items():
+    for names in FILES.values():
         for name in names:
             path = out / name
             assert path.stat().st_size > 0, name
@@ -97,7 +96,7 @@ def test_export_refuses_an_unknown_format(certified, capsys):
 
 
 def test_check_compares_the_bundle(certified, tmp_path):
-    config, out, committed = certified
+    _config, out, committed = certified
     result = check.compare_dirs(committed, out, CheckSection())
     assert result.passed
     keys = {e.key for e in result.entries if e.file == "controller_bundle.json"}
@@ -134,7 +133,7 @@ def test_an_uncertified_design_is_refused_unless_allowed(certified, tmp_path, ca
     assert code == 1 and "NOT certified for the robot" in err and "--allow-uncertified" in err
     assert "Traceback" not in err
     assert not (work / "softtrack_controller.c").exists() and not (work / "softtrack_controller.params.yaml").exists()
-    code, stdout, err = run_cli(capsys, "export", str(bad), "--out", str(work), "--format", "c,matlab,sofa,ros2",
+    code, _stdout, err = run_cli(capsys, "export", str(bad), "--out", str(work), "--format", "c,matlab,sofa,ros2",
                                 "--allow-uncertified")
     assert code == 0, err
     for names in FILES.values():

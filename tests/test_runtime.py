@@ -16,7 +16,11 @@ import numpy as np
 import pytest
 
 from softtrack_cli.errors import ArtifactError, InputError
-from softtrack_cli.export.bundle import build_bundle, operating_point, tracked_from_measured
+from softtrack_cli.export.bundle import (
+    build_bundle,
+    operating_point,
+    tracked_from_measured,
+)
 from softtrack_cli.lmi.certificate import loop_design
 from softtrack_cli.lmi.controller import design_controller
 from softtrack_cli.lmi.observer import design_observer
@@ -38,15 +42,17 @@ from softtrack_cli.runtime import (
 from softtrack_cli.simulate.closed_loop import (
     ActuatorLimits,
     FullOrderPlant,
-    Push,
     ReducedPlant,
     _check_push,
     _check_run,
     _noise_model,
-    point_load,
     simulate_closed_loop,
 )
-from softtrack_cli.simulate.scenarios import point_to_point, push_on_target, shape_reference
+from softtrack_cli.simulate.scenarios import (
+    point_to_point,
+    push_on_target,
+    shape_reference,
+)
 from test_closed_loop import H, beam, build_loop, continuous_bt, with_feedforward  # noqa: E402
 
 
@@ -131,15 +137,19 @@ def plant(loop):
     return FullOrderPlant.accurate(mech, H, load=load, W=red.W)
 
 
-@pytest.fixture(scope="module")
-def mf_loop():
-    """The model-following law on the beam (method.md §6b)."""
+def model_following_loop():
+    """(mech, reduced, LoopDesign) of the model-following law on the beam (method.md §6b)."""
     _, mech = beam()
     red = continuous_bt(mech, 8)
     obs = design_observer(red)
     ref = plant_reference(red, "model-following")
     ctl = design_controller(red, ref, alpha_c=0.3)
     return mech, red, loop_design(red, obs, ctl, ref)
+
+
+@pytest.fixture(scope="module")
+def mf_loop():
+    return model_following_loop()
 
 
 def assert_same_run(res, before):
@@ -190,12 +200,12 @@ def test_simulate_through_the_runtime_is_bit_identical_on_the_reduced_plant(loop
 def test_online_shaping_is_the_offline_exact_inverse_bit_for_bit(mf_loop):
     """The runtime's (S1) from the wanted trajectory κ samples ahead gives the very s* (and
     tensions) of the offline shaping that simulate runs, on the full-order plant."""
-    mech, red, design = mf_loop
+    mech, _red, design = mf_loop
     limits = ActuatorLimits.from_mechanical(mech)
     sc = point_to_point(mech.tracked_names, [[0, 1e-3, 0], [5e-4, 0, 0]], H, hold=1.0, move_time=0.4)
     sh = shape_reference(design, sc.wanted, limits)
     assert sh.method == "exact"
-    bundle, notes = build_bundle(design, mech, limits, feedforward=None, anti_windup="back-calculation",
+    bundle, _notes = build_bundle(design, mech, limits, feedforward=None, anti_windup="back-calculation",
                                  back_calculation_gain=1.0, shaping_enabled=False, certified=True,
                                  verdict="robot", provenance={}, softtrack_version="test")
     assert bundle.shaping == "exact-inverse" and bundle.preview == sh.preview == 1
@@ -219,7 +229,7 @@ def test_the_tracked_outputs_come_from_the_measured_ones(mf_loop):
     """C_t = T C_m on the beam (tip.x, tip.y are measured rows): the runtime without
     ``tracked=`` gives the tensions of the runtime given the plant's tracked outputs, to
     rounding, and T is exact on rows measured as such."""
-    mech, red, design = mf_loop
+    mech, _red, _design = mf_loop
     T = tracked_from_measured(mech)
     assert T is not None
     np.testing.assert_array_equal(T, np.eye(4)[:2])
@@ -245,7 +255,7 @@ def test_operating_point_is_the_static_equilibrium_under_the_pretension(mf_loop)
 # ----------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def bundle(mf_loop):
-    mech, red, design = mf_loop
+    mech, _red, design = mf_loop
     b, _ = build_bundle(design, mech, ActuatorLimits.from_mechanical(mech), feedforward=None,
                         anti_windup="back-calculation", back_calculation_gain=1.0, shaping_enabled=False,
                         certified=True, verdict="robot", provenance={"certify": "ab" * 32},
@@ -380,3 +390,15 @@ def test_bundle_refuses_inconsistent_matrices(bundle):
         bundle_text(dataclasses.replace(bundle, tension_max=np.full(bundle.m, np.inf)))
     with pytest.raises(InputError, match="measured_offset must be 4 finite numbers"):
         Controller(bundle, measured_offset=[0.0, 1.0])
+
+
+def test_the_runtime_imports_numpy_and_nothing_heavier():
+    """What runs on a robot or in SOFA's Python: numpy and the standard library only."""
+    import subprocess
+    import sys
+
+    code = ("import sys, softtrack_cli.runtime; "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'h5py', 'pydantic', 'yaml', 'cvxpy', "
+            "'typer', 'rich', 'matplotlib'}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

@@ -104,7 +104,7 @@ def compute(ctx: StageContext) -> StageOutput:
             f"export: the design is NOT certified for the robot (certify verdict: {verdict}; see "
             f"{certificate.path.with_suffix('.yaml')}), so {', '.join(cfg.formats)} is refused; "
             "pass --allow-uncertified (export.allow_uncertified: true) to export it anyway, marked as such")
-    mech, h, _ = mechanical_from_artifact(ctx.inputs["assemble"])
+    mech, _, _ = mechanical_from_artifact(ctx.inputs["assemble"])
     design = loop_from_artifacts(ctx.inputs["reduce"], ctx.inputs["synth-observer"], ctx.inputs["synth-controller"])
     if sim.feedforward and design.feedforward is None:
         raise config_error("simulate -> feedforward", "the controller was designed without feedforward")
