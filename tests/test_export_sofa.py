@@ -186,3 +186,30 @@ def test_the_generated_file_states_the_convention_and_the_verdict(exported):
     assert 'valueType "force"' in text and "value = tension × dt" in text
     doc = json.loads((path.parent / "controller_bundle.json").read_text())
     assert doc["certificate"]["certified_for_robot"] is True
+
+
+@pytest.mark.parametrize("has_pull_point", [True, False])
+def test_a_cable_is_measured_as_softrobots_measures_it(sofa, has_pull_point):
+    """CableModel's length: from the pull point (or, without one, from the first point)
+    through the points at ``indices``; the shortening is the initial length minus it, the
+    initial length ``cableInitialLength`` when the scene sets it."""
+    from softtrack_cli.sofa.controller import CableSensor
+
+    root = sofa.Core.Node("root")
+    node = root.addChild("cable")
+    rest = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 10.0], [3.0, 0.0, 14.0], [3.0, 0.0, 20.0]])
+    node.addObject("MechanicalObject", position=rest)
+    cable = node.addObject("CableConstraint", indices=[1, 2, 3], pullPoint=[0.0, 0.0, -5.0],
+                           hasPullPoint=has_pull_point)
+    sofa.Simulation.init(root)
+    sensor = CableSensor(cable)
+    first = np.array([0.0, 0.0, -5.0]) if has_pull_point else rest[1]
+    length0 = np.linalg.norm(rest[1] - first) + 5.0 + 6.0
+    assert sensor.initial_length == pytest.approx(length0, rel=1e-15)
+    moved = rest.copy()
+    moved[3] = [3.0, 0.0, 18.5]           # the last point pulled 1.5 back along the cable
+    node.getMechanicalState().findData("position").value = moved
+    assert sensor.shortening() == pytest.approx(1.5, rel=1e-14)
+    set_length = node.addObject("CableConstraint", name="c2", indices=[1, 2, 3], pullPoint=[0.0, 0.0, -5.0],
+                                hasPullPoint=has_pull_point, cableInitialLength=100.0)
+    assert CableSensor(set_length).shortening() == pytest.approx(100.0 - (length0 - 1.5), rel=1e-14)
