@@ -25,7 +25,8 @@ from .artifacts import artifact_path
 from .errors import ConfigError, InputError, SofttrackError
 from .stages import STAGES, StageFailed, run_stage
 
-ORDER = ("mesh", "assemble", "reduce", "bound", "synth-observer", "synth-controller", "simulate", "certify")
+ORDER = ("mesh", "assemble", "reduce", "bound", "synth-observer", "synth-controller", "simulate", "certify",
+         "export")
 
 
 def stage_range(first: str | None, last: str | None) -> list[str]:
@@ -296,7 +297,10 @@ def check_tables(result: Any, reporter: Any) -> None:
     from rich.markup import escape
     from rich.table import Table
 
-    for name in sorted({e.file for e in result.entries}, key=lambda f: f != "gains.yaml"):
+    from .check import CHECKED_FILES
+
+    order = {name: i for i, name in enumerate(CHECKED_FILES)}
+    for name in sorted({e.file for e in result.entries}, key=lambda f: order.get(f, len(order))):
         table = Table(
             title=f"check {name}: old = {result.committed_dir}, new = {result.regenerated_dir}; "
             "a matrix by its ‖·‖_F, its relative change ‖new − old‖_F / ‖old‖_F",
@@ -360,6 +364,15 @@ def summary(out: Path, reporter: Any) -> None:
         rows.append(["full-order loop", f"ρ = {fo['design_model']['spectral_radius']:.4f} (design model), "
                      f"{fo['accurate_plant']['spectral_radius']:.4f} (accurate plant)"])
         rows.append(["verdict", "certified for the robot" if cert["certified_for_robot"] else f"NOT certified ({cert['verdict']})"])
+    if read("export", "bundle_json") is not None:
+        import json
+
+        doc = json.loads(read("export", "bundle_json"))
+        online = doc["shaping"]["online"]
+        rows.append(["controller bundle", f"{out / 'controller_bundle.json'}: s* "
+                     + (f"shaped on line ({doc['shaping']['preview']} sample of preview)" if online == "exact-inverse"
+                        else "= wanted" if online == "wanted-as-reference" else "offline only")
+                     + ("" if doc["certificate"]["certified_for_robot"] else "; NOT certified")])
     metrics_path = out / "metrics.yaml"
     if metrics_path.exists():
         import yaml

@@ -205,6 +205,7 @@ def _load_stages() -> None:
     from . import (  # noqa: F401  (each registers itself, in pipeline order)
         mesh_stage, assemble_stage, reduce_stage, bound_stage, synth_stages, certify_stage, simulate_stage,
         convergence_stage,
+        export_stage,
     )
 
 
