@@ -91,7 +91,9 @@ def test_observer_artifact_is_verified(reduced):
     assert obs.read("checks/lmi_physical/passed") and obs.read("checks/lmi_physical/rump/passed")
 
 
-def test_bound_refuses_r_not_above_m(reduced, tmp_path, capsys):
+def test_r_not_above_m_is_refused_from_the_config_before_reduce(reduced, tmp_path, capsys):
+    """The split (4) needs r > m: the config alone decides it, so reduce refuses it (exit 2)
+    before computing anything (softtrack_cli/preflight.py), not bound after it."""
     import yaml
 
     _, _, out = reduced
@@ -101,13 +103,14 @@ def test_bound_refuses_r_not_above_m(reduced, tmp_path, capsys):
     config.write_text(yaml.safe_dump(data))
     work = tmp_path / "out"
     shutil.copytree(out, work)
-    for stage, code in (("reduce", 0), ("bound", 3)):
-        with pytest.raises(SystemExit) as info:
-            main([stage, str(config), "--out", str(work), "-q"])
-        assert info.value.code == code, stage
+    before = (work / "reduced.h5").read_bytes()
+    with pytest.raises(SystemExit) as info:
+        main(["reduce", str(config), "--out", str(work), "-q"])
+    assert info.value.code == 2
     err = capsys.readouterr().err
-    assert "B_r⊥" in err or "r > m" in err or "r ≤ m" in err, err
+    assert "[reduce -> order]" in err and "r > m" in err, err
     assert "Traceback" not in err
+    assert (work / "reduced.h5").read_bytes() == before
 
 
 def test_controller_artifact_and_gains_file(reduced):
