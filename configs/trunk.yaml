@@ -12,7 +12,10 @@ mesh:
     n_cables: 4
     cable_radius_fraction: 0.75
     cable_end_fraction: 0.95
-    refinement: 1.0          # about the paper's 1557 nodes
+    # quadratic elements on a coarse mesh (147 vertices, 779 nodes): first bending mode within
+    # 1.4 % of the converged one (`softtrack convergence configs/trunk.yaml`), where linear
+    # elements on the paper's 1557-node mesh are 21 % too stiff (README, "The model")
+    refinement: 0.49
 
 material:
   young_modulus: 450.0e+3    # Pa, SoftRobots trunk
@@ -24,6 +27,7 @@ assemble:
   h: 0.04                    # s, 25 Hz as in the paper
   scheme: exact
   mass: consistent
+  element: P2                # 10-node tetrahedra (method.md §2b)
   cable_outputs: true        # motor encoders measure the cable displacements
   # four cables need at least four measured outputs (method.md §5)
   measured: [tip.x, tip.y, tip.z, cable1, cable2, cable3, cable4]
@@ -37,3 +41,33 @@ assemble:
     pretension: 0.1          # N
     tension_min: 0.0         # N
     tension_max: 1.5         # N
+
+reduce:
+  # r = 16 holds both bending pairs (3.2 and 11.9 Hz) but not the 27 Hz pair, which the
+  # bound's chirps up to Nyquist excite: η = 0.30 and the manifold 168 % of c; r = 18 holds
+  # its first mode: η = 0.056, manifold under 20 % of c (README, "The model")
+  order: 18
+
+observer:
+  decay_rate: 0.7            # α_o (the design search's choice: README, "A certified design")
+
+controller:
+  decay_rate: 0.2            # α_c
+
+simulate:
+  # the wanted trajectories the tip must follow (docs/config.md, simulate.trajectories)
+  point_to_point: {targets: [[0.005, 0.0, 0.0], [0.0, 0.005, 0.0]], hold: 6.0}   # minimum-jerk moves, auto duration
+  push: {target: [0.005, 0.0, 0.0], force: [0.0, 0.012, 0.0]}                    # about 10 mm at the tip
+  sinusoid: {amplitude: 0.005, frequency: 0.5, duration: 10.0, axis: x}
+  trajectories:
+    - {name: figure8, kind: figure8, size: [0.005, 0.0025], period: 4.0, repetitions: 2}
+    - {name: sine-3Hz, kind: sine, amplitude: 0.005, frequency: 3.0, duration: 3.0}
+
+certify:
+  # the gains must hold on other models of the same robot, not only on the design model:
+  # the same trunk meshed finer (31 000 DOFs, 0.12 % from the converged first frequency) and
+  # a silicone whose Young's modulus is 20 % off either way (between casts)
+  other_models:
+    - {name: finer, overrides: {mesh: {trunk: {refinement: 1.0}}}}
+    - {name: soft, overrides: {material: {young_modulus: 360.0e+3}}}    # E − 20 %
+    - {name: stiff, overrides: {material: {young_modulus: 540.0e+3}}}   # E + 20 %

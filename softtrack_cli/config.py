@@ -519,7 +519,9 @@ class ObserverSection(_Section):
     gain_tie_break: float = Field(1e-2, ge=0, description="weight on ‖K̃_o‖ that picks a moderate gain among the optima")
     dc_gain_rcond_tol: float = Field(1e-4, gt=0, lt=1, description="detectability: smallest/largest DC-gain singular value")
     margin: float = Field(1e-6, gt=0, lt=1, description="strict LMI margin δ (≺ −δ I)")
-    solver: LMISolver = Field("auto", description="SDP solver through cvxpy; 'auto' picks by LMI size (sdp.pick_solver)")
+    solver: ControllerSolver = Field(
+        "auto", description="SDP solver of (29): 'auto' picks one through cvxpy by LMI size (sdp.pick_solver); "
+        "'structured': CVXOPT with the Kronecker Schur complement (lmi/structured.py), faster at small α_o")
 
     @field_validator("decay_rate")
     @classmethod

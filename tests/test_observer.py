@@ -197,3 +197,16 @@ def test_alpha_search_finds_the_feasibility_edge(model):
     # beyond the edge (plus the bisection tolerance) the LMI has no solution
     with pytest.raises((DesignImpossibleError, NumericalError)):
         design_observer(model, alpha_o=min(obs.alpha_o_max + 5e-3, 0.999))
+
+
+def test_the_structured_solver_reaches_the_same_optimum_and_its_design_verifies(model):
+    """(29) through lmi/structured.py (the Kronecker Schur complement, the Frobenius tie-break
+    as a second-order-cone epigraph) against CVXOPT through cvxpy: the same problem, so the
+    same optimum γ_o + w‖K̃‖_F to the solvers' tolerance, and a design that passes every
+    re-check from its stored matrices."""
+    a = design_observer(model, alpha_o=0.15, solver="cvxopt")
+    b = design_observer(model, alpha_o=0.15, solver="structured")
+    assert b.solver == "structured" and b.verified
+    obj = lambda d: d.gamma_o + d.gain_weight * np.linalg.norm(d.P_o_design @ d.K_o_design, "fro")  # noqa: E731
+    assert abs(obj(b) - obj(a)) <= 1e-3 * obj(a)
+    assert b.spectral_radius < np.sqrt(1 - b.alpha_o)

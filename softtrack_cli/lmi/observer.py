@@ -456,6 +456,74 @@ def _build_problem(A_o: np.ndarray, C_o: np.ndarray, E: np.ndarray, kappa: float
     return prob, alpha, (P, Kt, gamma, M, G, delta)
 
 
+def _structured_problem(A_o: np.ndarray, C_o: np.ndarray, E: np.ndarray, kappa: float,
+                        alpha: float, margin: float, gain_weight: float):
+    """(29), its gain bound and ``P ⪰ I`` with the objective ``γ_o + w ‖K̃‖_F`` as a
+    :class:`~softtrack_cli.lmi.structured.StructuredLMI` (the same problem as
+    :func:`_build_problem`, term by term):
+
+    - ``−(29) − δI ⪰ 0``: ``[[(1−α)P, 0, −(PA − K̃C)ᵀ], [0, γI, −EᵀP], [−(PA − K̃C), −PE, P]] − δI``;
+    - ``−(gain bound) − δI ⪰ 0``: ``[[κP, −K̃], [−K̃ᵀ, I]] − δI``;
+    - ``P − I ⪰ 0``;
+    - the epigraph ``[[t I, vec K̃], [vec K̃ᵀ, t]] ⪰ 0``, i.e. ``t ≥ ‖K̃‖_F``, minimising ``γ + w t``.
+    """
+    from .structured import StructuredLMI
+
+    n_o, p, n_e = A_o.shape[0], C_o.shape[0], E.shape[1]
+    sizes = [n_o, n_e, n_o]
+    N = sum(sizes)
+    starts = np.cumsum([0] + sizes)
+    S = [np.eye(N)[:, starts[k]:starts[k + 1]] for k in range(3)]
+    pr = StructuredLMI()
+    P = pr.variable("P", (n_o, n_o), symmetric=True)
+    K = pr.variable("K", (n_o, p))
+    g = pr.scalar("gamma")
+    main = pr.block("(29)", N)
+    main.add(P, 0.5 * (1.0 - alpha) * S[0], S[0])
+    main.add(P, 0.5 * S[2], S[2])
+    main.add_scalar(g, S[1] @ S[1].T)
+    main.add(P, -S[2], S[0] @ A_o.T)           # −P A in block (2, 0)
+    main.add(K, S[2], S[0] @ C_o.T)            # +K̃ C in block (2, 0)
+    main.add(P, -S[2], S[1] @ E.T)             # −P E in block (2, 1)
+    main.add_constant(-float(margin) * np.eye(N))
+    F = [np.eye(n_o + p)[:, :n_o], np.eye(n_o + p)[:, n_o:]]
+    gain = pr.block("gain bound", n_o + p)
+    gain.add(P, 0.5 * float(kappa) * F[0], F[0])
+    gain.add(K, -F[0], F[1])
+    gain.add_constant(F[1] @ F[1].T - float(margin) * np.eye(n_o + p))
+    low = pr.block("P ⪰ I", n_o)
+    low.add(P, 0.5 * np.eye(n_o), np.eye(n_o))
+    low.add_constant(-np.eye(n_o))
+    weights = {g: 1.0}
+    if gain_weight > 0:
+        t = pr.scalar("t")
+        M = n_o * p + 1
+        epi = pr.block("t ≥ ‖K̃‖_F", M)
+        epi.add_scalar(t, np.eye(M))
+        for j in range(p):                     # column j of K̃ at rows j n_o … (j+1) n_o − 1
+            Lj = np.zeros((M, n_o))
+            Lj[j * n_o:(j + 1) * n_o] = np.eye(n_o)
+            Rj = np.zeros((M, p))
+            Rj[M - 1, j] = 1.0
+            epi.add(K, Lj, Rj)
+        weights[t] = float(gain_weight)
+    pr.minimise(weights)
+    return pr
+
+
+def _solve_structured(A_o, C_o, E, kappa, alpha, margin, gain_weight, solver_options, what):
+    """Solve :func:`_structured_problem`; returns ``(P, K̃, γ, SolveReport)``."""
+    from . import structured
+
+    pr = _structured_problem(A_o, C_o, E, kappa, alpha, margin, gain_weight)
+    opts = dict((solver_options or {}).get(sdp.STRUCTURED, {}))
+    sol = structured.solve(pr, opts)
+    rep = sdp.structured_report(sol, what, opts)
+    v = sol.values
+    P = v["P"]
+    return 0.5 * (P + P.T), v["K"], float(v["gamma"][0, 0]), rep
+
+
 def design_observer(
     model: ReducedModel,
     *,
@@ -584,17 +652,38 @@ def design_observer(
         alpha_max = lo
         alpha_o = alpha_backoff * lo
 
-    prob, a_par, (P, Kt, gamma, M, G, delta) = _build_problem(A_od, C_od, E, kappa, margin,
-                                                              gain_weight, False)
-    a_par.value = float(alpha_o)
     hint = ("lower α_o, raise κ, or let α_o be searched (alpha_o=None)" if alpha_max is None
             else "raise κ or lower alpha_backoff")
+    # the structured solver is asked for by name: at large α_o its iterates lose feasibility
+    # (status "unknown" on the trunk at α_o ≥ 0.5) where CVXOPT through cvxpy still converges
+    use_structured = str(solver).lower() == sdp.STRUCTURED
+    prob = None
+    fallbacks: list[str] = []
     for factor in MARGIN_RETRY_FACTORS:
-        delta.value = margin * factor
-        report(f"observer: minimising γ_o at α_o = {alpha_o:.4g}, margin {delta.value:.1e}", 0.9)
+        delta_value = margin * factor
+        report(f"observer: minimising γ_o at α_o = {alpha_o:.4g}, margin {delta_value:.1e}", 0.9)
+        what = f"observer LMI (29) at α_o = {alpha_o:.4g}"
         try:
-            rep = sdp.solve(prob, solver, options=solver_options,
-                            what=f"observer LMI (29) at α_o = {alpha_o:.4g}")
+            if use_structured:
+                try:
+                    P_d, Kt_d, gamma_d, rep = _solve_structured(A_od, C_od, E, kappa, float(alpha_o),
+                                                                delta_value, gain_weight, solver_options, what)
+                except sdp.InaccurateSolveError as exc:
+                    if str(solver).lower() != sdp.AUTO:
+                        raise
+                    use_structured = False          # "auto": the generic path, as for any LMI
+                    fallbacks.append(f"structured: {exc.status}")
+            if not use_structured:
+                if prob is None:
+                    prob, a_par, (P, Kt, gamma, M, G, delta) = _build_problem(A_od, C_od, E, kappa, margin,
+                                                                              gain_weight, False)
+                    a_par.value = float(alpha_o)
+                delta.value = delta_value
+                cvx_solver = sdp.AUTO if str(solver).lower() in (sdp.STRUCTURED, sdp.AUTO) else solver
+                rep = sdp.solve(prob, cvx_solver, options=solver_options, what=what)
+                sdp.assert_symmetric_value(M, "observer LMI (29)")
+                sdp.assert_symmetric_value(G, "observer gain bound")
+                P_d, Kt_d, gamma_d = sdp.symmetric_value(P), np.asarray(Kt.value, float), float(gamma.value)
         except sdp.InfeasibleLMIError as exc:
             raise sdp.InfeasibleLMIError(f"{exc}: no observer with decay rate α_o = "
                                          f"{alpha_o:.4g} and gain bound κ = {kappa:g}; "
@@ -603,15 +692,12 @@ def design_observer(
             raise sdp.InaccurateSolveError(f"{exc} ({hint})", exc.status) from exc
         total_time += rep.wall_time_s
         n_solves += 1
-        sdp.assert_symmetric_value(M, "observer LMI (29)")
-        sdp.assert_symmetric_value(G, "observer gain bound")
-        P_d = sdp.symmetric_value(P)
-        K_d = np.linalg.solve(P_d, np.asarray(Kt.value, float))
+        K_d = np.linalg.solve(P_d, Kt_d)
         design = _assemble_design(
             K_d=K_d, P_d=P_d, T=T, R=R, A_o=A_o, B_o=B_o, C_o=C_o, A_od=A_od, C_od=C_od, E=E,
-            gamma_o=float(gamma.value), alpha_o=float(alpha_o), alpha_max=alpha_max,
+            gamma_o=float(gamma_d), alpha_o=float(alpha_o), alpha_max=alpha_max,
             q_d=int(q_d), kappa=float(kappa), gain_weight=float(gain_weight),
-            margin=float(delta.value), detect=detect, rep=rep, total_time=total_time,
+            margin=float(delta_value), detect=detect, rep=rep, total_time=total_time,
             n_solves=n_solves)
         if design.verified:
             break
