@@ -478,7 +478,7 @@ class FullOrderPlant:
     def accurate(cls, mech: MechanicalModel, h: float, *, substeps: int | None = None,
                  rho_inf: float | None = None, backend: str = "auto", load=None,
                  force_basis: np.ndarray | None = None, W: np.ndarray | None = None,
-                 threads: int | None = None) -> "FullOrderPlant":
+                 threads: int | None = None, input_jump: str | None = None) -> "FullOrderPlant":
         """The accurate plant (method.md §8): generalised-α, ``substeps`` per period, ZOH.
 
         Parameters
@@ -498,15 +498,19 @@ class FullOrderPlant:
             Reduced basis for ``x_r = Wᵀ x``.
         threads : int or None
             Threads of the stepper (:class:`~softtrack_cli.simulate.plant.AccuratePlant`).
+        input_jump : {"exact", "filtered"} or None
+            The acceleration jump at a period boundary (default
+            :data:`~softtrack_cli.simulate.plant.DEFAULT_INPUT_JUMP`).
         """
-        from .plant import DEFAULT_RHO_INF, DEFAULT_SUBSTEPS, AccuratePlant
+        from .plant import DEFAULT_INPUT_JUMP, DEFAULT_RHO_INF, DEFAULT_SUBSTEPS, AccuratePlant
 
         B_in, basis = cls._input_matrix(mech, load, force_basis)
         stepper = AccuratePlant(
             mech.M, mech.D, mech.K, B_in, h,
             substeps=DEFAULT_SUBSTEPS if substeps is None else substeps,
             rho_inf=DEFAULT_RHO_INF if rho_inf is None else rho_inf, backend=backend,
-            rayleigh=(mech.rayleigh_mass, mech.rayleigh_stiffness), threads=threads)
+            rayleigh=(mech.rayleigh_mass, mech.rayleigh_stiffness), threads=threads,
+            input_jump=DEFAULT_INPUT_JUMP if input_jump is None else input_jump)
         return cls(stepper, mech.C_m, mech.C_t, mech.m, W, "accurate", M=mech.M, K=mech.K,
                    force_basis=basis)
 

@@ -38,6 +38,19 @@ Internal state and sampled state. The internal state is ``(v, q, ã)``, stored a
 over one control period, ``z⁺ = Φ z + Γ u``, is exactly linear (:meth:`AccuratePlant.period_map`,
 :meth:`AccuratePlant.period_operator`, :meth:`AccuratePlant.period_input_matrix`).
 
+The filtered jump (option ``input_jump="filtered"``). The exact jump ``M⁻¹HᵀΔu`` is the
+continuous solution's, but the stiff, overdamped FEM modes cannot follow it within a substep:
+generalised-α turns their share of it into a transient that dwarfs the static response
+(on the trunk, a 0.15 N cable step gave a local strain of 184 % at the cable's end with 5
+substeps and 19 % with 20, against 1.7 % static). ``Z = (1 − α_m) S_α⁻¹ Hᵀ`` equals
+``M⁻¹Hᵀ`` to ``O(ωΔt)`` in the modes the substeps resolve, so the method stays second
+order (the trunk's tip response to random cable holds: 4.30 % against 4.29 % error at 5
+substeps, 0.278 % against 0.277 % at 20, both measured against 200 substeps), and keeps the
+stiff modes within 30 % of their static response (2.2 % local strain at 5 substeps). A
+linear plant's outputs do not see the difference; the nonlinear plant
+(:mod:`softtrack_cli.simulate.nonlinear_plant`) needs it, and its small motions are this
+plant with the filtered jump.
+
 One sparse product per substep (Rayleigh damping). With ``D = a_M M + a_K K`` the substep
 matrix is ``S_α = c_M M + c_K K``, ``c_M = (1 − α_m) + (1 − α_f)γΔt a_M``,
 ``c_K = (1 − α_f)βΔt² + (1 − α_f)γΔt a_K``. The right-hand side is ``f − M p − K w`` with
@@ -103,6 +116,13 @@ RAYLEIGH_RTOL: float = 1e-12
 
 #: Progress is reported every this many control periods.
 PROGRESS_EVERY: int = 25
+
+#: How the acceleration jumps at a period boundary (module notes): ``"exact"`` adds
+#: ``M⁻¹HᵀΔu``, ``"filtered"`` adds ``(1 − α_m) S_α⁻¹HᵀΔu``.
+INPUT_JUMPS: tuple[str, ...] = ("exact", "filtered")
+
+#: Default jump of the linear plant: the exact one (the certified figures use it).
+DEFAULT_INPUT_JUMP: str = "exact"
 
 #: Threads are used only when a step has k ≥ 2 columns and n·k is at least this: below it
 #: the hand-over to a worker costs more than half a period's work (3-D FEM beams, SuperLU,
@@ -389,6 +409,8 @@ class AccuratePlant:
         Threads sharing the columns of a step (module notes); None: :func:`default_threads`.
         1 runs everything in the calling thread. Threads are used for steps with ``k ≥ 2``
         columns and ``n·k ≥ THREAD_MIN_WORK``, when the backend's solve releases the GIL.
+    input_jump : {"exact", "filtered"}
+        The acceleration jump at a period boundary (module notes).
 
     Notes
     -----
@@ -410,8 +432,12 @@ class AccuratePlant:
         backend: str = "auto",
         rayleigh: tuple[float, float] | None = None,
         threads: int | None = None,
+        input_jump: str = DEFAULT_INPUT_JUMP,
     ) -> None:
         n = sp.csr_matrix(M).shape[0]
+        if input_jump not in INPUT_JUMPS:
+            raise ParameterError("input_jump", f"must be one of {INPUT_JUMPS}, got {input_jump!r}")
+        self.input_jump = input_jump
         self._M = _check_square(M, n, "M")
         self._D = _check_square(D, n, "D")
         self._K = _check_square(K, n, "K")
@@ -467,8 +493,12 @@ class AccuratePlant:
         self._S_factor: Factor = factorize(sp.csc_matrix(S_alpha), spd=True, backend=backend)
         self._M_factor: Factor = factorize(sp.csc_matrix(self._M), spd=True, backend=backend)
         self._split_solves = self._S_factor.backend in GIL_FREE_SOLVE_BACKENDS
-        # Z = M⁻¹Hᵀ: the jump of the acceleration per unit input jump, (n, m).
-        self._Z = np.asarray(self._M_factor.solve(self._Ht.toarray()))
+        # Z = M⁻¹Hᵀ (or (1 − α_m) S_α⁻¹Hᵀ, filtered): the jump of the acceleration per unit
+        # input jump, (n, m).
+        if input_jump == "filtered":
+            self._Z = (1.0 - self.alpha_m) * np.asarray(self._S_factor.solve(self._Ht.toarray()))
+        else:
+            self._Z = np.asarray(self._M_factor.solve(self._Ht.toarray()))
         if self._Z.ndim == 1:
             self._Z = self._Z[:, None]
         self._Gamma: np.ndarray | None = None
@@ -485,11 +515,13 @@ class AccuratePlant:
         rho_inf: float = DEFAULT_RHO_INF,
         backend: str = "auto",
         threads: int | None = None,
+        input_jump: str = DEFAULT_INPUT_JUMP,
     ) -> "AccuratePlant":
         """Build the plant of a :class:`~softtrack_cli.fem.types.MechanicalModel`."""
         return cls(
             mech.M, mech.D, mech.K, mech.H, h, substeps=substeps, rho_inf=rho_inf, backend=backend,
             rayleigh=(mech.rayleigh_mass, mech.rayleigh_stiffness), threads=threads,
+            input_jump=input_jump,
         )
 
     @property
