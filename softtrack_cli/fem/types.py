@@ -47,7 +47,8 @@ class MechanicalModel:
     K : (n, n) sparse csr, N/m
         Stiffness, symmetric positive definite once fixed DOFs are eliminated.
     D : (n, n) sparse csr, N s/m
-        Rayleigh damping ``a_M M + a_K K``.
+        Rayleigh damping ``a_M M + a_K K`` (at an equilibrium other than rest,
+        ``a_M M + a_K K_R(u0)``: method.md §10).
     H : (m, n) sparse csr, dimensionless
         Cable matrix: row i is the derivative of the shortening of cable i; ``Hᵀ λ`` are
         the nodal forces of tensions ``λ`` (N).
@@ -69,6 +70,10 @@ class MechanicalModel:
         ``a_M``.
     rayleigh_stiffness : float, s
         ``a_K``.
+    equilibrium : (n,) float or None, m
+        The displacements from rest ``u0`` of the state the model is linearised at
+        (method.md (50)): the equilibrium under the pretension and gravity when ``assemble``
+        linearises there (method.md §10), None for the rest shape.
     """
 
     M: sp.csr_matrix
@@ -87,6 +92,7 @@ class MechanicalModel:
     tension_max: np.ndarray
     rayleigh_mass: float
     rayleigh_stiffness: float
+    equilibrium: np.ndarray | None = None
 
     @property
     def n(self) -> int:

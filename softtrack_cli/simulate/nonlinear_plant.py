@@ -1,0 +1,811 @@
+"""The nonlinear full-order robot: corotational mechanics integrated by generalised-α (method.md §10).
+
+Equations of motion on the free DOFs, ``u`` the displacements from rest
+(:mod:`softtrack_cli.fem.corotational`) ::
+
+    M ü + a_M M u̇ + a_K K_R u̇ + f(u) = H(u)ᵀ (λ0 + w_c) + f_g + L_f B_F c                  (64)
+
+with the held inputs ``w = (w_c, c)``: the cable input ``w_c = λ − λ0`` (m,) N and the
+coordinates ``c = B_Fᵀ F`` of an external force (as in
+:class:`~softtrack_cli.simulate.closed_loop.FullOrderPlant`; the push is a dead load, its
+direction does not turn with the body). The motion is measured from the equilibrium ``u0``
+under ``λ0`` and gravity (:func:`~softtrack_cli.fem.corotational.solve_equilibrium`): the
+sampled state is ``x = (v, q)`` with ``q = u − u0``, as the linear model's (48), so at
+``w = 0`` nothing moves, and for small motions this plant is the linear accurate plant of
+the tangent model at ``u0`` (:func:`~softtrack_cli.fem.corotational.linearised_model`) with
+the filtered input jump.
+
+Integration. The generalised-α method of :class:`~softtrack_cli.simulate.plant.AccuratePlant`
+(Chung and Hulbert, coefficients from
+:func:`~softtrack_cli.simulate.plant.generalized_alpha_parameters`), the residual of (64)
+evaluated at the α-weighted state ::
+
+    r(a_{n+1}) = M (a_{n+1−α_m} + a_M v_{n+1−α_f}) + f(u_{n+1−α_f}) + a_K K_R(R_n) v_{n+1−α_f}
+                 − H(u_{n+1−α_f})ᵀ λ − f_g − L_f B_F c = 0,
+
+``u_{n+1}, v_{n+1}`` the Newmark updates of ``a_{n+1}``; for a linear body it is the linear
+plant's substep. The stiffness part of the damping uses the element rotations ``R_n`` of the
+last residual evaluation before the substep (SOFA, too, builds its damping once per step
+from the state at its start): within a substep it is then linear in the velocity. With the
+rotations of the current iterate, its derivative ``a_K ∂K_R/∂u [v]`` (large in the stiff,
+overdamped modes at the cable ends, where velocities are large) is missing from any
+symmetric iteration matrix, and Newton's iteration stalled on the trunk.
+
+The input jump. At a period boundary the algorithmic acceleration jumps as in the linear
+plant with its *filtered* jump (:mod:`softtrack_cli.simulate.plant`, module notes):
+``a += (1 − α_m) Q S₀⁻¹ Qᵀ (H(u)ᵀ Δw_c + L_f B_F Δc)``, ``S₀`` the substep matrix at the
+equilibrium and ``Q`` the rotations of the nodes since then (below): a function of the state
+alone, not of the solver's history. The exact jump ``M⁻¹(…)`` drives the stiff modes at the
+cable ends to strains of 100 % and more within a substep (the trunk, 5 substeps), where
+Newton's iteration fails.
+
+Newton (modified). Each substep:
+
+1. the linear predictor: the force linearised about the last residual evaluation (the
+   *anchor*: its α-state, force and rotations) with the iteration matrix's ``K̃`` and ``D̃``,
+   solved exactly with that matrix (one solve; exact for a linear body);
+2. Newton corrections on the residual with the same matrix ``S`` until the displacement of
+   a correction ``‖βΔt² δa‖_∞`` is below ``tol = NEWTON_RTOL · max‖u − u0‖_∞ + NEWTON_ATOL · L``
+   (``L`` the body's size): at least one. Not the usual ``θ/(1 − θ)‖δ‖`` estimate: the ratio
+   ``θ`` of successive corrections alternates here (the stiff and the soft modes exchange the
+   error from one correction to the next), so it does not bound what is left.
+
+The matrix ``S = (1 − α_m) M + (1 − α_f)γΔt D̃ + (1 − α_f)βΔt² K̃`` (``K̃`` the consistent
+static tangent, ``D̃ = a_M M + a_K K_R``, at a state ``ũ``: :meth:`CorotationalStepper.
+_new_matrix`) is reused, *warped* by the nodes' rotations since ``ũ``: solves are
+``Q S⁻¹ Qᵀ`` with ``Q`` the block-diagonal nodal rotations
+(:meth:`~softtrack_cli.fem.corotational.CorotationalElasticity.nodal_rotations`), which for a
+body turning as a whole is exact (the mass is isotropic per node) and on the trunk removes
+88 % of the drift of ``K_R``. It is refactorised (at the state of a residual evaluation)
+
+- after a substep whose predictor erred by more than ``PREDICTOR_REFACTOR`` of its step;
+- within a substep when two successive corrections contract by less than
+  ``THETA_REFACTOR``, or after ``NEWTON_MAX_ITER`` corrections.
+
+A substep that does not converge with a fresh matrix raises :class:`NewtonFailure` (exit 3),
+naming the time, the residual and the element farthest from its rest shape. At the
+equilibrium ``S`` is the linear plant's ``S_α`` of the tangent model.
+
+Columns (several trajectories) are integrated together, the elements of all of them in one
+vectorised pass; each column keeps its own matrix once it has needed a refactorisation
+(until then they share the one at ``u0``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import InputError, NumericalError
+from ..fem.corotational import CorotationalBody, Equilibrium, output_combinations, solve_equilibrium
+from ..fem.types import MechanicalModel
+from ..model.linsolve import Factor, factorize
+from .plant import DEFAULT_RHO_INF, ParameterError, generalized_alpha_parameters
+
+#: Default substeps per control period of the nonlinear plant (module notes of
+#: :mod:`softtrack_cli.simulate.plant` for the linear plant's 20). Measured on the trunk
+#: (bench/bench_nonlinear.py): see method.md §10 for the accuracy against 20 substeps.
+DEFAULT_NONLINEAR_SUBSTEPS: int = 5
+
+#: Newton tolerance on the displacement of the last correction, relative to the motion
+#: ``max‖u − u0‖_∞``. Measured on the trunk (bench/bench_nonlinear.py, a 5 mm point to
+#: point at 5 substeps): the Newton error of the run is 5e-4 mm, a tenth of the
+#: integrator's own (5.4e-3 mm against 40 substeps), at 2.4 solves per substep; 1e-4 gives
+#: 1.1e-2 mm. Not much lower either: modified Newton couples the stiffest modes (ωΔt ~ 10²)
+#: to the soft ones through the drift of the tangent, which leaves an iteration floor at
+#: ~1e-6 of the motion.
+NEWTON_RTOL: float = 3e-5
+
+#: A contraction rate is measured only on corrections larger than this many tolerances:
+#: below, successive corrections are dominated by that floor and their ratio says nothing
+#: about the matrix.
+NEWTON_FLOOR: float = 10.0
+
+#: Absolute Newton tolerance, as a fraction of the body's size: the rounding level of the
+#: equilibrium (its static residual is ~1e-12 of the loads), so that a body at rest does
+#: not iterate on noise.
+NEWTON_ATOL: float = 1e-13
+
+#: Refactorise at once (within a substep) when two successive Newton corrections contract
+#: by less than this: the iteration is then too slow to finish with the old matrix.
+THETA_REFACTOR: float = 0.5
+
+#: Refactorise after a substep whose linear predictor erred by more than this fraction of its
+#: step (the ratio of the first Newton correction to the predictor's): a stale matrix makes
+#: every substep iterate more. Measured on the trunk (the same run as NEWTON_RTOL): 0.02
+#: gives 2.4 solves per substep and a refactorisation every 15 periods; never refactorising,
+#: 3.4 solves; 0.005, 2.2 solves and one every 4 periods.
+PREDICTOR_REFACTOR: float = 0.02
+
+#: Iterations per substep before the matrix is refactorised (and, with a fresh matrix,
+#: before the substep fails).
+NEWTON_MAX_ITER: int = 12
+
+#: Progress is reported every this many control periods.
+PROGRESS_EVERY: int = 25
+
+
+class NewtonFailure(NumericalError):
+    """Newton's iteration of a substep did not converge, even with a fresh matrix (exit 3).
+
+    Attributes
+    ----------
+    time : float, s
+        Time at the start of the failing substep.
+    residual : float
+        ``‖r‖ / ‖load‖`` of the last iterate.
+    element : int
+        The element farthest from its rest shape (smallest ``det F`` if one is inverted,
+        else the largest strain).
+    column : int
+        The trajectory (column) that failed.
+    """
+
+    def __init__(self, time: float, residual: float, element: int, column: int, detail: str) -> None:
+        super().__init__(
+            f"nonlinear plant: Newton's iteration did not converge at t = {time:.4f} s (trajectory "
+            f"{column}; relative residual {residual:.3e}); worst element {element}: {detail}")
+        self.time = float(time)
+        self.residual = float(residual)
+        self.element = int(element)
+        self.column = int(column)
+
+
+@dataclass(frozen=True, eq=False)
+class NonlinearState:
+    """Internal state of :class:`CorotationalStepper` for ``k`` trajectories (columns).
+
+    Attributes
+    ----------
+    u : (n, k) float, m
+        Displacements from rest (not from the equilibrium).
+    v : (n, k) float, m/s
+    a : (n, k) float, m/s²
+        Algorithmic acceleration of the generalised-α method, for the held input ``w``.
+    w : (m_in, k) float
+        The input held over the last period (cables N, then load coordinates N).
+    t : float, s
+        Time.
+    matrices : tuple or None
+        Solver memory, not physics: the factorised iteration matrix each column uses (None:
+        the one at ``u0`` for all).
+    anchor : tuple or None
+        Solver memory: the last residual evaluation ``(u*, v*, g*, w*, R*)``: the α-state,
+        the force ``g = f(u) + a_K K_R v + a_M M v − f_ext(u, w)`` there, the input, and the
+        element rotations (3, 3, E, k) there (the linear predictor is built about it; the
+        next substep's damping uses ``R*``). None: the equilibrium at rest.
+    theta : (k,) float or None
+        Solver memory: each column's last measured contraction rate.
+    """
+
+    u: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    w: np.ndarray
+    t: float = 0.0
+    matrices: tuple | None = field(default=None, repr=False)
+    theta: np.ndarray | None = field(default=None, repr=False)
+    anchor: tuple | None = field(default=None, repr=False)
+
+    @property
+    def k(self) -> int:
+        """Trajectories."""
+        return self.u.shape[1]
+
+
+@dataclass
+class StepperStats:
+    """Counts of the work done (for benchmarks and reports).
+
+    Attributes
+    ----------
+    substeps : int
+        Column-substeps integrated.
+    iterations : int
+        Newton iterations (residual evaluations and solves), summed over columns.
+    refactorisations : int
+    max_iterations : int
+        Most iterations a substep needed.
+    max_inverted : int
+        Most inverted elements seen in one residual evaluation.
+    max_theta : float
+        Largest contraction rate measured.
+    """
+
+    substeps: int = 0
+    iterations: int = 0
+    refactorisations: int = 0
+    max_iterations: int = 0
+    max_inverted: int = 0
+    max_theta: float = 0.0
+
+    def as_dict(self) -> dict:
+        """Plain values."""
+        return dict(self.__dict__)
+
+
+def _rotate(x: np.ndarray, Q: np.ndarray, transpose: bool = False) -> np.ndarray:
+    """Rotate each node's 3-vector of ``x`` (3 N, k) by ``Q`` (3, 3, N, k) (or ``Qᵀ``)."""
+    X = x.reshape(-1, 3, x.shape[1])
+    spec = "jink,njk->nik" if transpose else "ijnk,njk->nik"
+    return np.einsum(spec, Q, X).reshape(x.shape)
+
+
+def _columns(X, rows: int, name: str) -> np.ndarray:
+    X = np.asarray(X, dtype=float)
+    if X.ndim == 1:
+        X = X[:, None]
+    if X.ndim != 2 or X.shape[0] != rows:
+        raise InputError(f"{name} must have shape ({rows},) or ({rows}, k), got {np.shape(X)}")
+    return X
+
+
+class _Matrix:
+    """One factorised iteration matrix ``S``, the stiffness ``K̃`` and damping ``D̃`` it was
+    built from (``S = (1−α_m) M + (1−α_f)γΔt D̃ + (1−α_f)βΔt² K̃``), the state ``u`` and the
+    nodal rotations there (3, 3, N_free), which its warping is measured from."""
+
+    __slots__ = ("factor", "K", "D", "u", "nodal")
+
+    def __init__(self, factor: Factor, K: sp.csr_matrix, D: sp.csr_matrix, u: np.ndarray,
+                 nodal: np.ndarray) -> None:
+        self.factor = factor
+        self.K = K
+        self.D = D
+        self.u = u
+        self.nodal = nodal
+
+
+class CorotationalStepper:
+    """Generalised-α integration of the corotational robot (64) for ``k`` trajectories.
+
+    Parameters
+    ----------
+    body : CorotationalBody
+        Elasticity, cables, weight.
+    M : (n, n) sparse, kg
+        The model's mass (consistent or lumped).
+    rayleigh : (a_M, a_K), (1/s, s)
+        ``D(u) = a_M M + a_K K_R(u)`` (module notes of :mod:`softtrack_cli.fem.corotational`).
+    pretension : (m,) float, N
+        ``λ0``; the cable input is ``λ − λ0``.
+    h : float, s
+        Control period.
+    substeps : int ≥ 1
+    rho_inf : float in [0, 1]
+    load : (n, q) sparse or None
+        Columns ``L_f B_F`` of the external-force inputs (after the m cable inputs).
+    equilibrium : Equilibrium or None
+        ``u0``; None: solved here (:func:`~softtrack_cli.fem.corotational.solve_equilibrium`).
+    backend : str
+        Sparse factorisation backend.
+    """
+
+    def __init__(self, body: CorotationalBody, M: sp.spmatrix, rayleigh: tuple[float, float],
+                 pretension: np.ndarray, h: float, *, substeps: int = DEFAULT_NONLINEAR_SUBSTEPS,
+                 rho_inf: float = DEFAULT_RHO_INF, load: sp.spmatrix | None = None,
+                 equilibrium: Equilibrium | None = None, backend: str = "auto") -> None:
+        n = body.n
+        self.body = body
+        self.M = sp.csr_matrix(M, dtype=float)
+        if self.M.shape != (n, n):
+            raise InputError(f"nonlinear plant: M has shape {self.M.shape}, the body has n = {n} DOFs")
+        if not (np.isfinite(h) and h > 0):
+            raise ParameterError("h", f"the control period must be positive, got {h!r}")
+        if isinstance(substeps, bool) or int(substeps) != substeps or substeps < 1:
+            raise ParameterError("substeps", f"must be an integer ≥ 1, got {substeps!r}")
+        self.h = float(h)
+        self.substeps = int(substeps)
+        self.rho_inf = float(rho_inf)
+        self.alpha_m, self.alpha_f, self.gamma, self.beta = generalized_alpha_parameters(rho_inf)
+        self.dt = self.h / self.substeps
+        self.a_M, self.a_K = float(rayleigh[0]), float(rayleigh[1])
+        if self.a_M < 0 or self.a_K < 0:
+            raise ParameterError("rayleigh", f"Rayleigh coefficients must be ≥ 0, got {rayleigh}")
+        self.pretension = np.asarray(pretension, dtype=float).reshape(-1)
+        if self.pretension.size != body.m:
+            raise InputError(f"nonlinear plant: {self.pretension.size} pretensions for {body.m} cables")
+        self.load = None if load is None else sp.csr_matrix(load, dtype=float)
+        if self.load is not None and self.load.shape[0] != n:
+            raise InputError(f"nonlinear plant: the load matrix has {self.load.shape[0]} rows, n = {n}")
+        self.n_load = 0 if self.load is None else self.load.shape[1]
+        self.backend = backend
+        am, af, g, b, dt = self.alpha_m, self.alpha_f, self.gamma, self.beta, self.dt
+        self.c_M = (1.0 - am) + (1.0 - af) * g * dt * self.a_M
+        self.c_K = (1.0 - af) * b * dt * dt + (1.0 - af) * g * dt * self.a_K
+        self.equilibrium = equilibrium if equilibrium is not None else solve_equilibrium(
+            body, self.pretension, backend=backend)
+        self.u0 = np.asarray(self.equilibrium.u, dtype=float).reshape(n)
+        self.body_size = float(body.size)
+        self._M_factor: Factor | None = None  # factorised when a state needs a consistent a
+        self._shared = self._new_matrix(self.u0)
+        g0, _, state0 = self._balance(self.u0[:, None], np.zeros((n, 1)), np.zeros((n, 1)),
+                                      np.zeros((self.m, 1)))
+        self._g0, self._R0 = g0[:, 0], state0.R
+        self.stats = StepperStats()
+
+    # -- sizes ----------------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Free DOFs."""
+        return self.body.n
+
+    @property
+    def nx(self) -> int:
+        """``2n``: the sampled state ``x = (v, q)``."""
+        return 2 * self.n
+
+    @property
+    def m(self) -> int:
+        """Inputs: cables, then load coordinates."""
+        return self.body.m + self.n_load
+
+    # -- the iteration matrix -------------------------------------------------------------
+    def _new_matrix(self, u: np.ndarray, state=None, column: int = 0, tension: np.ndarray | None = None
+                    ) -> _Matrix:
+        """The iteration matrix at ``u``, factorised (module notes).
+
+        ``K̃ = K_T(u) + Σ λ_i ∂²ℓ_i/∂u²`` (the static tangent), ``D̃ = a_M M + a_K K_R(u)``,
+        ``S = (1 − α_m) M + c_γ D̃ + c_β K̃`` with ``c_γ = (1 − α_f) γ Δt``,
+        ``c_β = (1 − α_f) β Δt²``: the Jacobian of the substep residual at rest velocity
+        (at rest, the linear plant's ``S_α``). Where ``S`` is not positive definite (a body
+        near buckling), ``K_R`` replaces ``K_T`` in ``K̃``.
+        """
+        el = self.body.elasticity
+        if state is None:
+            state, column = el.element_state(u), 0
+        lam = self.pretension if tension is None else tension
+        blocks_T, blocks_R = el.tangent_blocks(state, column, with_rotated=True)
+        K_R = el.assemble(blocks_R)
+        cable = self.body.cables.stiffness(u, lam)
+        K_T = el.assemble(blocks_T) + cable
+        K_T = sp.csr_matrix(0.5 * (K_T + K_T.T))
+        D = sp.csr_matrix(self.a_M * self.M + self.a_K * K_R)
+        c_b = (1.0 - self.alpha_f) * self.beta * self.dt ** 2
+        c_g = (1.0 - self.alpha_f) * self.gamma * self.dt
+        base = (1.0 - self.alpha_m) * self.M + c_g * D
+        try:
+            factor = factorize(sp.csc_matrix(base + c_b * K_T), spd=True, backend=self.backend)
+            K = K_T
+        except NumericalError:
+            K = sp.csr_matrix(K_R + cable)
+            factor = factorize(sp.csc_matrix(base + c_b * K), spd=True, backend=self.backend)
+        nodal = el.nodal_rotations(state.R[:, :, :, column:column + 1])[:, :, :, 0]
+        return _Matrix(factor, K, D, np.array(u, copy=True), nodal)
+
+    # -- states ---------------------------------------------------------------------------
+    def rest_state(self, k: int = 1) -> NonlinearState:
+        """The equilibrium ``u0`` at rest, ``k`` columns, zero input."""
+        k = int(k)
+        return NonlinearState(u=np.repeat(self.u0[:, None], k, axis=1), v=np.zeros((self.n, k)),
+                              a=np.zeros((self.n, k)), w=np.zeros((self.m, k)))
+
+    def initial_state(self, x0: np.ndarray) -> NonlinearState:
+        """A state from a sampled ``x0 = (v, q)`` (about ``u0``), zero input, consistent ``a``.
+
+        ``a = −M⁻¹ r`` with the residual of (64) at ``(u0 + q, v)`` (zero for the rest state).
+        """
+        X = _columns(x0, self.nx, "x0")
+        n, k = self.n, X.shape[1]
+        if not np.any(X):
+            return self.rest_state(k)
+        v, u = X[:n].copy(), self.u0[:, None] + X[n:]
+        w = np.zeros((self.m, k))
+        g, _, estate = self._balance(u, v, np.zeros((n, k)), w)
+        if self._M_factor is None:
+            self._M_factor = factorize(sp.csc_matrix(self.M), spd=True, backend=self.backend)
+        a = -np.asarray(self._M_factor.solve(g)).reshape(n, k)
+        return NonlinearState(u=u, v=v, a=a, w=w, anchor=(u.copy(), v.copy(), g, w.copy(), estate.R))
+
+    def sample(self, state: NonlinearState) -> np.ndarray:
+        """``x = (v, u − u0)``, (2n, k)."""
+        return np.vstack([state.v, state.u - self.u0[:, None]])
+
+    # -- forces ---------------------------------------------------------------------------
+    def _external(self, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``H(u)ᵀ(λ0 + w_c) + f_g + L_f c``, (n, k)."""
+        m = self.body.m
+        f = self.body.cables.forces(u, self.pretension[:, None] + w[:m]) + self.body.weight[:, None]
+        if self.n_load:
+            f = f + self.load @ w[m:]
+        return f
+
+    def _balance(self, u: np.ndarray, v: np.ndarray, ma: np.ndarray, w: np.ndarray,
+                 damping_rotations: np.ndarray | None = None):
+        """Residual ``M(a + a_M v) + f(u) + a_K K_R v − f_ext`` and its scale, (n, k), (k,).
+
+        ``K_R`` is built with ``damping_rotations`` (None: the rotations of ``u``).
+        """
+        f_int, state = self.body.elasticity.forces(u, v, self.a_K, damping_rotations=damping_rotations)
+        f_ext = self._external(u, w)
+        inertia = self.M @ (ma + self.a_M * v) if self.a_M else self.M @ ma
+        r = inertia + f_int - f_ext
+        scale = np.maximum(np.linalg.norm(f_ext, axis=0), np.linalg.norm(f_int, axis=0))
+        return r, scale, state
+
+    # -- time stepping --------------------------------------------------------------------
+    def step(self, state: NonlinearState, W: np.ndarray) -> NonlinearState:
+        """Advance every column by one control period ``h`` with the input ``W`` held.
+
+        Parameters
+        ----------
+        state : NonlinearState
+            ``k`` columns.
+        W : (m_in,) or (m_in, k) float
+            Cable inputs ``λ − λ0`` (N) then load coordinates (N).
+
+        Returns
+        -------
+        NonlinearState
+
+        Raises
+        ------
+        NewtonFailure
+            A substep did not converge (module notes).
+        """
+        W = _columns(W, self.m, "W")
+        k = state.k
+        if W.shape[1] != k:
+            if W.shape[1] != 1:
+                raise InputError(f"nonlinear plant step: the state has {k} columns, W has {W.shape[1]}")
+            W = np.repeat(W, k, axis=1)
+        u, v, a = state.u.copy(), state.v.copy(), state.a.copy()
+        matrices = list(state.matrices) if state.matrices is not None else [self._shared] * k
+        theta = np.zeros(k) if state.theta is None else np.array(state.theta, dtype=float).reshape(k)
+        if state.anchor is not None:
+            anchor = [np.array(x, dtype=float, copy=True) for x in state.anchor]
+        else:  # the equilibrium: g* is the static residual there (rounding)
+            anchor = [np.repeat(self.u0[:, None], k, axis=1), np.zeros((self.n, k)),
+                      np.repeat(self._g0[:, None], k, axis=1), np.zeros((self.m, k)),
+                      np.repeat(self._R0, k, axis=3)]
+        dW = W - state.w
+        if np.any(dW):  # the filtered acceleration jump of the new held input (module notes)
+            m = self.body.m
+            df = np.zeros((self.n, k))
+            if np.any(dW[:m]):
+                df += self.body.cables.forces(u, dW[:m])
+            if self.n_load and np.any(dW[m:]):
+                df += self.load @ dW[m:]
+            # with the equilibrium's matrix S₀, warped by the nodes' rotations since u0: the
+            # jump depends on the state only, not on when a column's matrix was rebuilt
+            base = [self._shared] * k
+            R_now = state.anchor[4] if state.anchor is not None else np.repeat(self._R0, k, axis=3)
+            a -= (1.0 - self.alpha_m) * self._solve(base, np.arange(k), df, self._warps(base, R_now))
+        t = state.t
+        for i in range(self.substeps):
+            self._substep(u, v, a, W, matrices, theta, anchor, t)
+            t += self.dt
+        return NonlinearState(u=u, v=v, a=a, w=W.copy(), t=state.t + self.h,
+                              matrices=tuple(matrices), theta=theta, anchor=tuple(anchor))
+
+    def _solve(self, matrices, cols, rhs, Q: np.ndarray) -> np.ndarray:
+        """``−Q S⁻¹ Qᵀ rhs`` with each column's matrix and warp ``Q`` (3, 3, N_free, k_all)."""
+        n = self.n
+        out = np.empty_like(rhs)
+        for idx in self._groups(matrices, cols):
+            c = cols[idx]
+            x = _rotate(rhs[:, idx], Q[:, :, :, c], transpose=True)
+            y = np.asarray(matrices[c[0]].factor.solve(x)).reshape(n, len(idx))
+            out[:, idx] = -_rotate(y, Q[:, :, :, c])
+        return out
+
+    def _warps(self, matrices, R: np.ndarray) -> np.ndarray:
+        """``Q = R_node R_node,Sᵀ`` per node and column: the rotation of each node since its
+        column's matrix was built, from element rotations ``R`` (3, 3, E, k)."""
+        now = self.body.elasticity.nodal_rotations(R)
+        Q = np.empty_like(now)
+        for c, mat in enumerate(matrices):
+            Q[:, :, :, c] = np.einsum("ikn,jkn->ijn", now[:, :, :, c], mat.nodal)
+        return Q
+
+    def _substep(self, u, v, a, W, matrices, theta, anchor, t) -> None:
+        """One generalised-α substep of every column, in place (module notes).
+
+        ``theta`` (k,): each column's last measured contraction rate (updated in place);
+        ``anchor`` the last residual evaluation ``[u*, v*, g*, w*, R*]`` (updated in place).
+        """
+        am, af, g, b, dt = self.alpha_m, self.alpha_f, self.gamma, self.beta, self.dt
+        n, k = u.shape
+        m = self.body.m
+        c_u, c_v = dt * dt * b, dt * g
+        # the parts of u_{n+1}, v_{n+1} that do not depend on a_{n+1}
+        u_pred = u + dt * v + (dt * dt * (0.5 - b)) * a
+        v_pred = v + (dt * (1.0 - g)) * a
+
+        def alpha_state(cols, an):
+            u1 = u_pred[:, cols] + c_u * an
+            ua = (1.0 - af) * u1 + af * u[:, cols]
+            va = (1.0 - af) * (v_pred[:, cols] + c_v * an) + af * v[:, cols]
+            ma = (1.0 - am) * an + am * a[:, cols]
+            return u1, ua, va, ma
+
+        # the linear predictor: the force linearised about the anchor with the (warped) K̃
+        # and D̃ of each column's matrix, solved from a⁰ = a_n (exact for a linear body)
+        cols = np.arange(k)
+        _, ua, va, ma = alpha_state(cols, a)
+        us, vs, gs, ws, Rd = anchor
+        Rd = Rd.copy()  # the damping's rotations over this substep
+        Q = self._warps(matrices, Rd)  # the nodes' rotations since each matrix was built
+        r_lin = self.M @ ma + gs
+        for idx in self._groups(matrices, cols):
+            mat, Qc = matrices[idx[0]], Q[:, :, :, idx]
+            du_t = _rotate(ua[:, idx] - us[:, idx], Qc, transpose=True)
+            dv_t = _rotate(va[:, idx] - vs[:, idx], Qc, transpose=True)
+            r_lin[:, idx] += _rotate(mat.K @ du_t + mat.D @ dv_t, Qc)
+        dW = W - ws
+        if np.any(dW[:m]):
+            r_lin -= self.body.cables.forces(us, dW[:m])
+        if self.n_load and np.any(dW[m:]):
+            r_lin -= self.load @ dW[m:]
+        delta = self._solve(matrices, cols, r_lin, Q)
+        a_new = a + delta
+        self.stats.iterations += k
+        # Newton on the residual: at least one correction; an iterate is accepted when the
+        # correction that produced it is below tol (its error is then a fraction of tol:
+        # the ratio of successive corrections is not a reliable error estimate here, the
+        # stiff and the soft modes exchange the error from one correction to the next)
+        last = c_u * np.max(np.abs(delta), axis=0)  # the previous correction, for θ
+        count = np.zeros(k, dtype=int)  # nonlinear corrections with the current matrix
+        total = np.ones(k, dtype=int)
+        fresh = np.zeros(k, dtype=bool)  # the matrix was rebuilt during this substep
+        stale: dict[int, tuple] = {}  # columns whose predictor was poor: refactorise after
+        active = cols
+        while active.size:
+            cols = active
+            u1, ua, va, ma = alpha_state(cols, a_new[:, cols])
+            r, rscale, estate = self._balance(ua, va, ma, W[:, cols], Rd[:, :, :, cols])
+            self.stats.max_inverted = max(self.stats.max_inverted, estate.n_inverted)
+            anchor[0][:, cols], anchor[1][:, cols] = ua, va
+            anchor[2][:, cols], anchor[3][:, cols] = r - self.M @ ma, W[:, cols]
+            anchor[4][:, :, :, cols] = estate.R
+            tol = NEWTON_RTOL * np.max(np.abs(u1 - self.u0[:, None]), axis=0) + NEWTON_ATOL * self.body_size
+            delta = self._solve(matrices, cols, r, Q)
+            a_new[:, cols] += delta
+            self.stats.iterations += cols.size
+            total[cols] += 1
+            step = c_u * np.max(np.abs(delta), axis=0)  # its displacement, m
+            still = []
+            for j, c in enumerate(cols):
+                if not np.isfinite(step[j]):
+                    self._fail(t, r[:, j], rscale[j], estate, j, c)
+                count[c] += 1
+                ratio = step[j] / last[c] if last[c] > NEWTON_FLOOR * tol[j] else np.nan
+                last[c] = step[j]
+                if np.isfinite(ratio):
+                    theta[c] = ratio
+                    self.stats.max_theta = max(self.stats.max_theta, float(ratio))
+                    if count[c] == 1 and not fresh[c] and ratio > PREDICTOR_REFACTOR:
+                        stale[c] = (ua[:, j].copy(), estate.R[:, :, :, j:j + 1].copy(), estate.F[:, :, :, j:j + 1].copy(),
+                                    estate.det[:, j:j + 1].copy())
+                if step[j] <= tol[j]:
+                    continue  # converged: the error left is a fraction of this correction
+                slow = np.isfinite(ratio) and ratio > THETA_REFACTOR
+                if slow or count[c] >= NEWTON_MAX_ITER:
+                    if fresh[c]:
+                        if count[c] >= NEWTON_MAX_ITER or (np.isfinite(ratio) and ratio >= 1.0):
+                            self._fail(t, r[:, j], rscale[j], estate, j, c)
+                    else:
+                        # refactorise at the state just evaluated and go on from there
+                        matrices[c] = self._new_matrix(ua[:, j], estate, j, self.pretension + W[:m, c])
+                        Q[:, :, :, c] = np.einsum("ikn,jkn->ijn", self.body.elasticity.nodal_rotations(
+                            Rd[:, :, :, c:c + 1])[:, :, :, 0], matrices[c].nodal)
+                        self.stats.refactorisations += 1
+                        fresh[c] = True
+                        count[c] = 0
+                        last[c] = np.nan
+                still.append(c)
+            active = np.asarray(still, dtype=int)
+        from ..fem.corotational import ElementState
+
+        for c, (uc, Rc, Fc, dc) in stale.items():  # for the next substeps
+            if not fresh[c]:
+                matrices[c] = self._new_matrix(uc, ElementState(F=Fc, R=Rc, det=dc), 0,
+                                               self.pretension + W[:m, c])
+                self.stats.refactorisations += 1
+        # Newmark updates with the accepted a_{n+1}
+        u[...] = u_pred + c_u * a_new
+        v[...] = v_pred + c_v * a_new
+        a[...] = a_new
+        self.stats.substeps += k
+        self.stats.max_iterations = max(self.stats.max_iterations, int(total.max(initial=0)))
+
+    @staticmethod
+    def _groups(matrices, cols) -> list[list[int]]:
+        """Positions in ``cols`` that share a matrix, grouped."""
+        groups: dict[int, list[int]] = {}
+        for j, c in enumerate(cols):
+            groups.setdefault(id(matrices[c]), []).append(j)
+        return list(groups.values())
+
+    def _fail(self, t, r, rscale, estate, j, c) -> None:
+        e, det, strain = self.body.elasticity.worst_element(estate, j)
+        rel = float(np.linalg.norm(r) / max(rscale, np.finfo(float).tiny))
+        nodes = self.body.elasticity.tets[e].tolist()
+        raise NewtonFailure(t, rel, e, c, f"nodes {nodes}, det F = {det:.3g}, largest strain {strain:.3g}")
+
+    # -- trajectories ---------------------------------------------------------------------
+    def _check_inputs(self, inputs: np.ndarray) -> np.ndarray:
+        U = np.asarray(inputs, dtype=float)
+        if U.ndim == 2:
+            U = U[:, :, None]
+        if U.ndim != 3 or U.shape[1] != self.m:
+            raise InputError(f"nonlinear plant: inputs must have shape (T, {self.m}, k), got {np.shape(inputs)}")
+        return U
+
+    def iterate(self, x0: np.ndarray, inputs: np.ndarray) -> Iterator[np.ndarray]:
+        """Yield the sampled states ``x_0 … x_T`` (2n, k) one period at a time."""
+        U = self._check_inputs(inputs)
+        X0 = _columns(x0, self.nx, "x0")
+        if X0.shape[1] == 1 and U.shape[2] > 1:
+            X0 = np.repeat(X0, U.shape[2], axis=1)
+        if X0.shape[1] != U.shape[2]:
+            raise InputError(f"nonlinear plant: x0 has {X0.shape[1]} columns, inputs have {U.shape[2]}")
+        state = self.initial_state(X0)
+        yield self.sample(state)
+        for t in range(U.shape[0]):
+            state = self.step(state, U[t])
+            yield self.sample(state)
+
+    def simulate(self, x0: np.ndarray, inputs: np.ndarray,
+                 progress: Callable[[str, float], None] | None = None) -> np.ndarray:
+        """Sampled states ``(T+1, 2n, k)`` of ``k`` trajectories (see :meth:`iterate`)."""
+        U = self._check_inputs(inputs)
+        T = U.shape[0]
+        out = np.empty((T + 1, self.nx, U.shape[2]))
+        for t, x in enumerate(self.iterate(x0, U)):
+            out[t] = x
+            if progress is not None and t > 0 and (t % PROGRESS_EVERY == 0 or t == T):
+                progress("nonlinear plant", t / T)
+        return out
+
+
+class CorotationalPlant:
+    """The nonlinear robot as a :class:`~softtrack_cli.simulate.closed_loop.LoopPlant`.
+
+    Build it with :meth:`build`. Its outputs are those of the deformed body, in the rows of
+    the model's ``C_m``, ``C_t``: ``y = T (b(u) − b(u0))`` with ``b`` the marker
+    displacements and cable shortenings (:meth:`~softtrack_cli.fem.corotational.
+    CorotationalBody.base_outputs`) and ``T`` the combinations the model's rows make of them
+    (:func:`~softtrack_cli.fem.corotational.output_combinations`), measured from the
+    equilibrium as the linear model's ``C q`` is.
+
+    Attributes
+    ----------
+    stepper : CorotationalStepper
+    h : float, s
+    m, p_m, p_t, n_force : int
+    force_basis : (3, n_force) float
+    C_m, C_t : (p, n) csr_matrix
+        The output rows linearised at ``u0`` (the measurement-noise model of the loop uses
+        them).
+    W : (2n, r) float or None
+        Reduced basis: ``x_r = Wᵀ x``, ``x = (v, u − u0)``.
+    kind : str
+        ``"corotational"``.
+    """
+
+    kind = "corotational"
+
+    def __init__(self, stepper: CorotationalStepper, T_m: np.ndarray, T_t: np.ndarray, m: int,
+                 W: np.ndarray | None, force_basis: np.ndarray) -> None:
+        self.stepper = stepper
+        body = stepper.body
+        self.T_m, self.T_t = np.asarray(T_m, float), np.asarray(T_t, float)
+        self.m = int(m)
+        self.n = stepper.n
+        self.h = stepper.h
+        self.n_force = stepper.n_load
+        self.force_basis = np.asarray(force_basis, float).reshape(3, -1)
+        if self.force_basis.shape[1] != self.n_force:
+            raise InputError(f"force_basis has {self.force_basis.shape[1]} columns, the plant {self.n_force} loads")
+        self.p_m, self.p_t = self.T_m.shape[0], self.T_t.shape[0]
+        self._b0 = body.base_outputs(stepper.u0)[:, 0]
+        J0 = body.base_output_jacobian(stepper.u0)
+        self.C_m = sp.csr_matrix(sp.csr_matrix(self.T_m) @ J0)
+        self.C_t = sp.csr_matrix(sp.csr_matrix(self.T_t) @ J0)
+        if W is not None:
+            W = np.asarray(W, float)
+            if W.shape[0] != 2 * self.n:
+                raise InputError(f"reduced basis W has {W.shape[0]} rows, the plant has 2n = {2 * self.n}")
+        self.W = W
+
+    @classmethod
+    def build(cls, body: CorotationalBody, mech: MechanicalModel, h: float, *, substeps: int | None = None,
+              rho_inf: float | None = None, load: sp.spmatrix | None = None,
+              force_basis: np.ndarray | None = None, W: np.ndarray | None = None,
+              equilibrium: Equilibrium | None = None, backend: str = "auto") -> "CorotationalPlant":
+        """The nonlinear plant of a body and its linear model.
+
+        Parameters
+        ----------
+        body : CorotationalBody
+            The same mesh, material and free DOFs as ``mech``.
+        mech : MechanicalModel
+            ``M``, Rayleigh coefficients, ``λ0``, output rows (linearised at
+            ``mech.equilibrium`` or at rest).
+        h : float, s
+        substeps, rho_inf : optional
+            Defaults :data:`DEFAULT_NONLINEAR_SUBSTEPS` and
+            :data:`~softtrack_cli.simulate.plant.DEFAULT_RHO_INF`.
+        load : (n, 3) sparse or None
+            Load matrix of the external force (``closed_loop.point_load``, ``region_load``).
+        force_basis : (3, q) float or None
+            Orthonormal force directions carried (``closed_loop.force_directions``); None:
+            all three.
+        W : (2n, r) float or None
+        equilibrium : Equilibrium or None
+            ``u0``; None: solved by Newton (from ``mech.equilibrium`` when it has one).
+        backend : str
+
+        Raises
+        ------
+        InputError
+            The body and the model do not match (DOFs, cables, output rows).
+        NumericalError
+            No equilibrium under the pretension and gravity.
+        """
+        if body.n != mech.n:
+            raise InputError(f"nonlinear plant: the body has {body.n} free DOFs, the model {mech.n}")
+        if tuple(body.cables.names) != tuple(mech.cable_names):
+            raise InputError(f"nonlinear plant: the body's cables {list(body.cables.names)} are not the "
+                             f"model's {list(mech.cable_names)}")
+        u_lin = np.zeros(body.n) if mech.equilibrium is None else np.asarray(mech.equilibrium, float)
+        J = body.base_output_jacobian(u_lin)
+        T_m = output_combinations(mech.C_m, J, "C_m")
+        T_t = output_combinations(mech.C_t, J, "C_t")
+        if equilibrium is None:
+            equilibrium = solve_equilibrium(body, mech.pretension, start=mech.equilibrium, backend=backend)
+        columns, basis = None, np.zeros((3, 0))
+        if load is not None:
+            load = sp.csr_matrix(load)
+            if load.shape != (mech.n, 3):
+                raise InputError(f"push load matrix has shape {load.shape}, expected (n, 3) = ({mech.n}, 3)")
+            basis = np.eye(3) if force_basis is None else np.asarray(force_basis, float).reshape(3, -1)
+            if not np.allclose(basis.T @ basis, np.eye(basis.shape[1]), rtol=0, atol=1e-12):
+                raise InputError("force_basis must have orthonormal columns (force_directions)")
+            if basis.shape[1]:
+                columns = sp.csr_matrix(load @ sp.csr_matrix(basis))
+        elif force_basis is not None and np.asarray(force_basis).size:
+            raise InputError("force_basis needs a load matrix (load=)")
+        stepper = CorotationalStepper(
+            body, mech.M, (mech.rayleigh_mass, mech.rayleigh_stiffness), mech.pretension, h,
+            substeps=DEFAULT_NONLINEAR_SUBSTEPS if substeps is None else substeps,
+            rho_inf=DEFAULT_RHO_INF if rho_inf is None else rho_inf, load=columns,
+            equilibrium=equilibrium, backend=backend)
+        return cls(stepper, T_m, T_t, mech.m, W, basis)
+
+    # -- LoopPlant ------------------------------------------------------------------------
+    def initial(self) -> NonlinearState:
+        """The equilibrium ``u0`` at rest."""
+        return self.stepper.rest_state(1)
+
+    def step(self, state: NonlinearState, u: np.ndarray, force: np.ndarray | None = None) -> NonlinearState:
+        """One control period with ``u`` (m,) N and the external force (3,) N held."""
+        from .closed_loop import force_coordinates
+
+        c = force_coordinates(self.force_basis, force, "plant step")
+        w = np.concatenate([np.asarray(u, float).reshape(-1), c])
+        return self.stepper.step(state, w)
+
+    def outputs_batch(self, state: NonlinearState) -> tuple[np.ndarray, np.ndarray]:
+        """``(y_m, y_t)`` of every column, (p_m, k), (p_t, k)."""
+        db = self.stepper.body.base_outputs(state.u) - self._b0[:, None]
+        return self.T_m @ db, self.T_t @ db
+
+    def outputs(self, state: NonlinearState) -> tuple[np.ndarray, np.ndarray]:
+        """``(y_m, y_t)`` of the deformed body, (p_m,), (p_t,) (class notes)."""
+        ym, yt = self.outputs_batch(state)
+        return ym[:, 0], yt[:, 0]
+
+    def sampled(self, state: NonlinearState) -> np.ndarray:
+        """``x = (v, u − u0)``, (2n,)."""
+        return self.stepper.sample(state)[:, 0]
+
+    def reduced_state(self, state: NonlinearState) -> np.ndarray | None:
+        """``x_r = W_rᵀ x`` (r,) or None without a basis."""
+        if self.W is None:
+            return None
+        return self.W.T @ self.sampled(state)
