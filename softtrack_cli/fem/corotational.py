@@ -120,6 +120,9 @@ STATIC_MAX_HALVINGS: int = 12
 #: Static Newton: the line search gives up below this fraction of the Newton step.
 STATIC_MIN_STEP: float = 1.0 / 1024
 
+#: Static Newton: Armijo's sufficient-decrease constant for the potential (the usual 1e-4).
+STATIC_ARMIJO: float = 1e-4
+
 
 # ----------------------------------------------------------------------------------------
 # Batched 3×3 polar decomposition
@@ -932,16 +935,17 @@ class CorotationalBody:
         """Marker rows then cable shortenings (the base rows of :mod:`.outputs`)."""
         return self.marker_names + self.cables.names
 
-    def static_residual(self, u: np.ndarray, tension: np.ndarray, weight_factor: float = 1.0
-                        ) -> tuple[np.ndarray, np.ndarray, ElementState]:
-        """``r(u) = f(u) − H(u)ᵀλ − s f_g`` and the load ``H(u)ᵀλ + s f_g``, (n, k) each, N.
+    def static_residual(self, u: np.ndarray, tension: np.ndarray, weight_factor: float = 1.0,
+                        load: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, ElementState]:
+        """``r(u) = f(u) − H(u)ᵀλ − s (f_g + f_L)`` and the load ``H(u)ᵀλ + s (f_g + f_L)``.
 
-        ``s`` is ``weight_factor`` (load continuation; 1 for the body's weight). ``r = 0`` at
-        an equilibrium.
+        (n, k) each, N. ``s`` is ``weight_factor`` (load continuation; 1 for the full
+        load), ``f_L`` an optional dead load (n,). ``r = 0`` at an equilibrium.
         """
         f, state = self.elasticity.forces(u)
-        load = self.cables.forces(u, tension) + weight_factor * self.weight[:, None]
-        return f - load, load, state
+        dead = self.weight if load is None else self.weight + np.asarray(load, dtype=float).reshape(-1)
+        total = self.cables.forces(u, tension) + weight_factor * dead[:, None]
+        return f - total, total, state
 
     def static_tangent(self, u: np.ndarray, tension: np.ndarray, state: ElementState | None = None
                        ) -> sp.csr_matrix:
@@ -983,13 +987,14 @@ class Equilibrium:
 
 
 def solve_equilibrium(body: CorotationalBody, tension: np.ndarray, *, start: np.ndarray | None = None,
-                      backend: str = "auto") -> Equilibrium:
+                      load: np.ndarray | None = None, backend: str = "auto") -> Equilibrium:
     """The static equilibrium under the tensions ``λ0`` and gravity, by Newton's method.
 
     Newton with the full tangent :meth:`CorotationalBody.static_tangent` (quadratic
-    convergence), a residual-norm line search (halving), and load continuation: the load
-    ``s (H(u)ᵀλ0 + f_g)`` is raised from ``s = 0`` (rest, or ``start`` if given) to 1, in one
-    increment if Newton converges, else in halved increments.
+    convergence), a backtracking line search on the potential energy, and load continuation:
+    the load
+    ``s (H(u)ᵀλ0 + f_g + f_L)`` is raised from ``s = 0`` (rest, or ``start`` if given) to 1,
+    in one increment if Newton converges, else in halved increments.
 
     Parameters
     ----------
@@ -997,6 +1002,8 @@ def solve_equilibrium(body: CorotationalBody, tension: np.ndarray, *, start: np.
     tension : (m,) float, N
     start : (n,) float or None, m
         An initial guess (for example the linear solution, or a stored equilibrium).
+    load : (n,) float or None, N
+        A dead load ``f_L`` on the free DOFs besides the weight (a static push).
     backend : str
         Sparse factorisation backend.
 
@@ -1017,11 +1024,15 @@ def solve_equilibrium(body: CorotationalBody, tension: np.ndarray, *, start: np.
         raise InputError(f"equilibrium: {lam.size} tensions for {body.m} cables")
     n = body.n
     u = np.zeros(n) if start is None else np.asarray(start, dtype=float).reshape(n).copy()
-    if not np.any(lam) and not np.any(body.weight):
+    if load is not None:
+        load = np.asarray(load, dtype=float).reshape(-1)
+        if load.size != n:
+            raise InputError(f"equilibrium: the load has {load.size} entries, the body {n} DOFs")
+    if not np.any(lam) and not np.any(body.weight) and (load is None or not np.any(load)):
         return Equilibrium(u=np.zeros(n), tension=lam, iterations=0, residual=0.0)
     total_it = 0
     if start is not None:  # from a guess: the full load at once
-        ok, u_try, it, rel = _newton_static(body, lam, u, 1.0, backend)
+        ok, u_try, it, rel = _newton_static(body, lam, u, 1.0, backend, load)
         total_it += it
         if ok:
             return Equilibrium(u=u_try, tension=lam, iterations=total_it, residual=rel)
@@ -1029,7 +1040,7 @@ def solve_equilibrium(body: CorotationalBody, tension: np.ndarray, *, start: np.
     s_done, step, halvings, rel = 0.0, 1.0, 0, np.inf
     while s_done < 1.0:
         s = min(1.0, s_done + step)
-        ok, u_try, it, rel_try = _newton_static(body, lam, u, s, backend)
+        ok, u_try, it, rel_try = _newton_static(body, lam, u, s, backend, load)
         total_it += it
         if ok:
             u, s_done, rel = u_try, s, rel_try
@@ -1047,22 +1058,30 @@ def solve_equilibrium(body: CorotationalBody, tension: np.ndarray, *, start: np.
     return Equilibrium(u=u, tension=lam, iterations=total_it, residual=rel)
 
 
-def _newton_static(body: CorotationalBody, lam: np.ndarray, u0: np.ndarray, s: float, backend: str
-                   ) -> tuple[bool, np.ndarray, int, float]:
+def _newton_static(body: CorotationalBody, lam: np.ndarray, u0: np.ndarray, s: float, backend: str,
+                   load: np.ndarray | None = None) -> tuple[bool, np.ndarray, int, float]:
     """Newton at load factor ``s`` from ``u0``: (converged, u, iterations, relative residual).
 
-    Each step solves with the full tangent and halves it until ``‖r‖`` decreases.
+    Each step solves with the full tangent and backtracks (halving) until the potential
+    ``Π(u) = W(u) + Σ sλ_i ℓ_i(u) − s (f_g + f_L)ᵀu``, whose gradient is the residual,
+    decreases by Armijo's rule; the Newton step is a descent direction for ``Π`` wherever the
+    tangent is positive definite (the residual norm is not a merit: Newton's first step from
+    rest may raise it tenfold and still converge).
     """
     from ..model.linsolve import factorize
 
+    dead = body.weight if load is None else body.weight + np.asarray(load, dtype=float).reshape(-1)
+
     def evaluate(u):
-        r, load, state = body.static_residual(u, s * lam, s)
+        r, total, state = body.static_residual(u, s * lam, s, load)
         r = r[:, 0]
-        scale = max(np.linalg.norm(load), np.linalg.norm(r + load[:, 0]), np.finfo(float).tiny)
-        return r, state, np.linalg.norm(r) / scale
+        scale = max(np.linalg.norm(total), np.linalg.norm(r + total[:, 0]), np.finfo(float).tiny)
+        potential = (body.elasticity.energy(u, state)[0] + float((s * lam) @ body.cables.lengths(u)[:, 0])
+                     - s * float(dead @ u))
+        return r, state, np.linalg.norm(r) / scale, potential
 
     u = u0.copy()
-    r, state, rel = evaluate(u)
+    r, state, rel, pot = evaluate(u)
     for it in range(STATIC_MAX_ITER + 1):
         if rel <= STATIC_RTOL:
             return True, u, it, rel
@@ -1073,18 +1092,21 @@ def _newton_static(body: CorotationalBody, lam: np.ndarray, u0: np.ndarray, s: f
             du = -np.asarray(factorize(sp.csc_matrix(K), spd=True, backend=backend).solve(r)).reshape(-1)
         except NumericalError:
             return False, u, it + 1, rel
-        alpha, norm0 = 1.0, np.linalg.norm(r)
+        slope = float(r @ du)
+        if not slope < 0.0:  # not a descent direction: the tangent is not positive definite
+            return False, u, it + 1, rel
+        alpha = 1.0
         while True:
             try:
-                r_try, state_try, rel_try = evaluate(u + alpha * du)
-                if np.linalg.norm(r_try) < norm0:
+                r_try, state_try, rel_try, pot_try = evaluate(u + alpha * du)
+                if pot_try <= pot + STATIC_ARMIJO * alpha * slope or rel_try <= STATIC_RTOL:
                     break
             except NumericalError:
                 pass
             alpha *= 0.5
             if alpha < STATIC_MIN_STEP:
                 return False, u, it + 1, rel
-        u, r, state, rel = u + alpha * du, r_try, state_try, rel_try
+        u, r, state, rel, pot = u + alpha * du, r_try, state_try, rel_try, pot_try
     return False, u, STATIC_MAX_ITER, rel
 
 
