@@ -278,6 +278,14 @@ class AssembleSection(_Section):
     measured: list[OutputRow] = Field(min_length=1, description="measured output rows")
     tracked: list[OutputRow] = Field(min_length=1, description="tracked output rows")
     actuation: ActuationSpec = ActuationSpec()
+    gravity: Vec3 | None = Field(
+        None, description="gravitational acceleration [gx, gy, gz], m/s² in the mesh's axes (e.g. [0, 0, -9.81]); none: no weight"
+    )
+    linearisation: Literal["rest", "equilibrium"] | None = Field(
+        None,
+        description="the state the linear model is the tangent at: the rest shape, or the equilibrium under "
+        "the pretension and gravity found by Newton (method.md §10); default: the equilibrium with gravity, rest without",
+    )
     n_modes: int = Field(6, ge=1, le=50, description="natural frequencies to report")
     source: Literal["mesh", "files"] = Field("mesh", description="from the mesh, or from files")
     files: BringYourOwnSpec | None = None
@@ -286,7 +294,19 @@ class AssembleSection(_Section):
     def _files_given(self) -> "AssembleSection":
         if self.source == "files" and self.files is None:
             raise ValueError("source 'files' needs a 'files' section")
+        has_gravity = self.gravity is not None and any(g != 0.0 for g in self.gravity)
+        if has_gravity and self.linearisation == "rest":
+            raise ValueError("with gravity the rest shape is not an equilibrium: linearisation must be 'equilibrium'")
+        if self.source == "files" and (has_gravity or self.linearisation == "equilibrium"):
+            raise ValueError("gravity and linearisation 'equilibrium' need the mesh (source 'mesh')")
         return self
+
+    @property
+    def at_equilibrium(self) -> bool:
+        """True when the linear model is the tangent at the equilibrium (method.md §10)."""
+        if self.linearisation is not None:
+            return self.linearisation == "equilibrium"
+        return self.gravity is not None and any(g != 0.0 for g in self.gravity)
 
 
 # --------------------------------------------------------------------------------------

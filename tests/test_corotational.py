@@ -453,3 +453,53 @@ def test_a_newton_failure_names_the_time_and_the_element(test_beam):
     assert 0.0 <= err.time < 20 * H
     assert 0 <= err.element < len(mesh.tets)
     assert f"t = {err.time:.4f} s" in str(err) and f"element {err.element}" in str(err)
+
+
+# ----------------------------------------------------------------------------------------
+# Stage assemble: gravity and the linearisation at the equilibrium
+# ----------------------------------------------------------------------------------------
+def _assemble(tmp_path, extra: str, name: str):
+    import shutil
+    from pathlib import Path
+
+    from softtrack_cli.artifacts import open_artifact
+    from softtrack_cli.cli import main
+
+    config = tmp_path / f"{name}.yaml"
+    text = (Path(__file__).resolve().parents[1] / "configs" / "beam.yaml").read_text()
+    config.write_text(text.replace("  actuation:\n", extra + "  actuation:\n"))
+    out = tmp_path / name
+    for stage in ("mesh", "assemble"):
+        with pytest.raises(SystemExit) as info:
+            main([stage, str(config), "--out", str(out), "-q"])
+        if info.value.code:
+            return info.value.code, None
+    return 0, (open_artifact(out / "model.h5", "assemble"), open_artifact(out / "mesh.h5", "mesh"))
+
+
+def test_assemble_linearises_at_the_equilibrium_under_gravity(tmp_path):
+    from softtrack_cli.stages.assemble_stage import mechanical_from_artifact
+
+    from softtrack_cli.stages.mesh_stage import body_from_artifact
+
+    code, (rest, _) = _assemble(tmp_path, "", "rest")
+    assert code == 0 and "equilibrium" not in rest.keys()  # the default model is unchanged
+    code, (art, mesh_art) = _assemble(tmp_path, "  gravity: [0.0, 0.0, -9.81]\n", "gravity")
+    assert code == 0
+    mech, _, _ = mechanical_from_artifact(art)
+    mech0, _, _ = mechanical_from_artifact(rest)
+    assert mech.equilibrium is not None and mech.equilibrium.shape == (mech.n,)
+    tip = mech0.C_m[:3] @ mech.equilibrium  # the marker rows do not depend on the state
+    assert tip[2] < -0.1 * 0.1  # the beam sags by more than 10 % of its length
+    assert abs(mech.K - mech0.K).max() > 1e-2 * abs(mech0.K).max()
+    # the linear model is the tangent there: the equilibrium's response to 0.1 % more gravity
+    # is its static response to the extra weight, to first order
+    mesh = body_from_artifact(mesh_art)
+    eps = 1e-3
+    heavier = CorotationalBody.from_mesh(mesh, mech.free_dofs, young_modulus=YOUNG, poisson_ratio=NU,
+                                         density=RHO, gravity=[0.0, 0.0, -9.81 * (1 + eps)])
+    moved = solve_equilibrium(heavier, mech.pretension, start=mech.equilibrium).u - mech.equilibrium
+    predicted = spla.spsolve(mech.K.tocsc(), eps / (1 + eps) * heavier.weight)
+    assert np.linalg.norm(moved - predicted) < 5 * eps * np.linalg.norm(moved)
+    code, _ = _assemble(tmp_path, "  gravity: [0.0, 0.0, -9.81]\n  linearisation: rest\n", "bad")
+    assert code == 2

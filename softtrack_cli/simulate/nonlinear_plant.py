@@ -58,7 +58,11 @@ _new_matrix`) is reused, *warped* by the nodes' rotations since ``ũ``: solves a
 body turning as a whole is exact (the mass is isotropic per node) and on the trunk removes
 88 % of the drift of ``K_R``. It is refactorised (at the state of a residual evaluation)
 
-- after a substep whose predictor erred by more than ``PREDICTOR_REFACTOR`` of its step;
+- after a substep whose predictor erred by more than ``PREDICTOR_REFACTOR`` of its step, for a
+  column that has a matrix of its own (columns that share one, several trajectories
+  integrated together, keep sharing it: each of its solves serves all of them, and the
+  warping keeps it good: 3.0 solves per substep without these refactorisations on the
+  trunk's beyond-workspace scenario, 2.3 with them);
 - within a substep when two successive corrections contract by less than
   ``THETA_REFACTOR``, or after ``NEWTON_MAX_ITER`` corrections.
 
@@ -120,6 +124,22 @@ THETA_REFACTOR: float = 0.5
 #: 3.4 solves; 0.005, 2.2 solves and one every 4 periods.
 PREDICTOR_REFACTOR: float = 0.02
 
+#: Line search: a step is cut back when the directional derivative of the substep's potential
+#: at its end, ``r(a + δ)·δ``, exceeds this fraction of its magnitude at the start (the step
+#: went well past the minimum along it; for modified Newton with a good matrix the ratio is
+#: the small contraction rate, so ordinary steps are never cut).
+LINE_SEARCH_TRIGGER: float = 0.5
+
+#: Line search: at most this many cuts of one step, each to at least this fraction of it.
+LINE_SEARCH_MAX: int = 6
+LINE_SEARCH_MIN: float = 0.1
+
+#: A substep whose Newton iteration fails is integrated again as two halves, at most this
+#: many times nested (down to h / (substeps · 2^4)): a violent input step (a cable from 0.1
+#: to 1.5 N at once on the trunk) is a strongly nonlinear local problem at the cable's end
+#: in one substep, and a shorter step moves the overdamped local modes less.
+MAX_SUBDIVISIONS: int = 4
+
 #: Iterations per substep before the matrix is refactorised (and, with a fresh matrix,
 #: before the substep fails).
 NEWTON_MAX_ITER: int = 12
@@ -145,6 +165,7 @@ class NewtonFailure(NumericalError):
     """
 
     def __init__(self, time: float, residual: float, element: int, column: int, detail: str) -> None:
+        self.detail = detail
         super().__init__(
             f"nonlinear plant: Newton's iteration did not converge at t = {time:.4f} s (trajectory "
             f"{column}; relative residual {residual:.3e}); worst element {element}: {detail}")
@@ -213,6 +234,10 @@ class StepperStats:
         Most inverted elements seen in one residual evaluation.
     max_theta : float
         Largest contraction rate measured.
+    line_searches : int
+        Steps cut back by the line search.
+    subdivisions : int
+        Substeps integrated again as two halves.
     """
 
     substeps: int = 0
@@ -221,10 +246,20 @@ class StepperStats:
     max_iterations: int = 0
     max_inverted: int = 0
     max_theta: float = 0.0
+    line_searches: int = 0
+    subdivisions: int = 0
 
     def as_dict(self) -> dict:
         """Plain values."""
         return dict(self.__dict__)
+
+
+def _select_element_state(state, columns):
+    """The columns ``columns`` of an element state."""
+    from ..fem.corotational import ElementState
+
+    idx = np.asarray(columns, dtype=int)
+    return ElementState(F=state.F[:, :, :, idx], R=state.R[:, :, :, idx], det=state.det[:, idx])
 
 
 def _rotate(x: np.ndarray, Q: np.ndarray, transpose: bool = False) -> np.ndarray:
@@ -248,15 +283,16 @@ class _Matrix:
     built from (``S = (1−α_m) M + (1−α_f)γΔt D̃ + (1−α_f)βΔt² K̃``), the state ``u`` and the
     nodal rotations there (3, 3, N_free), which its warping is measured from."""
 
-    __slots__ = ("factor", "K", "D", "u", "nodal")
+    __slots__ = ("factor", "K", "D", "u", "nodal", "dt")
 
     def __init__(self, factor: Factor, K: sp.csr_matrix, D: sp.csr_matrix, u: np.ndarray,
-                 nodal: np.ndarray) -> None:
+                 nodal: np.ndarray, dt: float) -> None:
         self.factor = factor
         self.K = K
         self.D = D
         self.u = u
         self.nodal = nodal
+        self.dt = dt
 
 
 class CorotationalStepper:
@@ -344,8 +380,8 @@ class CorotationalStepper:
         return self.body.m + self.n_load
 
     # -- the iteration matrix -------------------------------------------------------------
-    def _new_matrix(self, u: np.ndarray, state=None, column: int = 0, tension: np.ndarray | None = None
-                    ) -> _Matrix:
+    def _new_matrix(self, u: np.ndarray, state=None, column: int = 0, tension: np.ndarray | None = None,
+                    dt: float | None = None) -> _Matrix:
         """The iteration matrix at ``u``, factorised (module notes).
 
         ``K̃ = K_T(u) + Σ λ_i ∂²ℓ_i/∂u²`` (the static tangent), ``D̃ = a_M M + a_K K_R(u)``,
@@ -364,8 +400,9 @@ class CorotationalStepper:
         K_T = el.assemble(blocks_T) + cable
         K_T = sp.csr_matrix(0.5 * (K_T + K_T.T))
         D = sp.csr_matrix(self.a_M * self.M + self.a_K * K_R)
-        c_b = (1.0 - self.alpha_f) * self.beta * self.dt ** 2
-        c_g = (1.0 - self.alpha_f) * self.gamma * self.dt
+        dt = self.dt if dt is None else dt
+        c_b = (1.0 - self.alpha_f) * self.beta * dt ** 2
+        c_g = (1.0 - self.alpha_f) * self.gamma * dt
         base = (1.0 - self.alpha_m) * self.M + c_g * D
         try:
             factor = factorize(sp.csc_matrix(base + c_b * K_T), spd=True, backend=self.backend)
@@ -374,7 +411,7 @@ class CorotationalStepper:
             K = sp.csr_matrix(K_R + cable)
             factor = factorize(sp.csc_matrix(base + c_b * K), spd=True, backend=self.backend)
         nodal = el.nodal_rotations(state.R[:, :, :, column:column + 1])[:, :, :, 0]
-        return _Matrix(factor, K, D, np.array(u, copy=True), nodal)
+        return _Matrix(factor, K, D, np.array(u, copy=True), nodal, dt)
 
     # -- states ---------------------------------------------------------------------------
     def rest_state(self, k: int = 1) -> NonlinearState:
@@ -476,10 +513,55 @@ class CorotationalStepper:
             a -= (1.0 - self.alpha_m) * self._solve(base, np.arange(k), df, self._warps(base, R_now))
         t = state.t
         for i in range(self.substeps):
-            self._substep(u, v, a, W, matrices, theta, anchor, t)
+            self._advance(u, v, a, W, matrices, theta, anchor, t, self.dt, np.arange(k), 0)
             t += self.dt
         return NonlinearState(u=u, v=v, a=a, w=W.copy(), t=state.t + self.h,
                               matrices=tuple(matrices), theta=theta, anchor=tuple(anchor))
+
+    def _advance(self, u, v, a, W, matrices, theta, anchor, t, dt, cols, depth) -> None:
+        """Advance the columns ``cols`` by ``dt`` in place, subdividing for a column whose
+        Newton iteration fails (module notes): that column alone is integrated again with two
+        steps of ``dt / 2`` (recursively, at most ``MAX_SUBDIVISIONS`` times), so that no
+        column's result depends on which others share its batch."""
+        sub = [u[:, cols], v[:, cols], a[:, cols]]
+        mats = [matrices[c] for c in cols]
+        th = theta[cols]
+        anc = [anchor[0][:, cols], anchor[1][:, cols], anchor[2][:, cols], anchor[3][:, cols],
+               anchor[4][:, :, :, cols]]
+        if depth:  # a subdivided step: its own matrix at this dt, at the anchor's state
+            from ..fem.corotational import ElementState
+
+            for i, c in enumerate(cols):
+                if mats[i].dt != dt:
+                    es = self.body.elasticity.element_state(anc[0][:, i])
+                    mats[i] = self._new_matrix(anc[0][:, i], es, 0, self.pretension + W[:self.body.m, c], dt)
+                    self.stats.refactorisations += 1
+        try:
+            work = [x.copy() for x in sub]
+            wanc = [x.copy() for x in anc]
+            wmats, wth = list(mats), th.copy()
+            self._substep(*work, W[:, cols], wmats, wth, wanc, t, dt)
+        except NewtonFailure as exc:
+            if depth >= MAX_SUBDIVISIONS:
+                raise NewtonFailure(exc.time, exc.residual, exc.element, int(cols[exc.column]),
+                                    exc.detail + f" (after {depth} halvings of the substep)") from None
+            bad = exc.column
+            good = np.delete(np.arange(cols.size), bad)
+            if good.size:
+                self._advance(u, v, a, W, matrices, theta, anchor, t, dt, cols[good], depth)
+            c = cols[bad:bad + 1]
+            self.stats.subdivisions += 1
+            self._advance(u, v, a, W, matrices, theta, anchor, t, dt / 2, c, depth + 1)
+            self._advance(u, v, a, W, matrices, theta, anchor, t + dt / 2, dt / 2, c, depth + 1)
+            return
+        u[:, cols], v[:, cols], a[:, cols] = work
+        theta[cols] = wth
+        for x, y in zip(anchor[:4], wanc[:4]):
+            x[:, cols] = y
+        anchor[4][:, :, :, cols] = wanc[4]
+        for i, c in enumerate(cols):
+            # a matrix built for a shorter step stays with that step
+            matrices[c] = wmats[i] if wmats[i].dt == self.dt else matrices[c]
 
     def _solve(self, matrices, cols, rhs, Q: np.ndarray) -> np.ndarray:
         """``−Q S⁻¹ Qᵀ rhs`` with each column's matrix and warp ``Q`` (3, 3, N_free, k_all)."""
@@ -501,13 +583,13 @@ class CorotationalStepper:
             Q[:, :, :, c] = np.einsum("ikn,jkn->ijn", now[:, :, :, c], mat.nodal)
         return Q
 
-    def _substep(self, u, v, a, W, matrices, theta, anchor, t) -> None:
-        """One generalised-α substep of every column, in place (module notes).
+    def _substep(self, u, v, a, W, matrices, theta, anchor, t, dt) -> None:
+        """One generalised-α step ``dt`` of every column, in place (module notes).
 
         ``theta`` (k,): each column's last measured contraction rate (updated in place);
         ``anchor`` the last residual evaluation ``[u*, v*, g*, w*, R*]`` (updated in place).
         """
-        am, af, g, b, dt = self.alpha_m, self.alpha_f, self.gamma, self.beta, self.dt
+        am, af, g, b = self.alpha_m, self.alpha_f, self.gamma, self.beta
         n, k = u.shape
         m = self.body.m
         c_u, c_v = dt * dt * b, dt * g
@@ -543,6 +625,11 @@ class CorotationalStepper:
         delta = self._solve(matrices, cols, r_lin, Q)
         a_new = a + delta
         self.stats.iterations += k
+        # the step just taken, for the line search: a before it, the step, φ'(0) = r·δ < 0
+        # (r_lin for the predictor: the residual it linearises)
+        base_a, step_d = a.copy(), delta
+        phi0 = np.einsum("ij,ij->j", r_lin, delta)
+        backtracks = np.zeros(k, dtype=int)
         # Newton on the residual: at least one correction; an iterate is accepted when the
         # correction that produced it is below tol (its error is then a fraction of tol:
         # the ratio of successive corrections is not a reliable error estimate here, the
@@ -552,22 +639,58 @@ class CorotationalStepper:
         total = np.ones(k, dtype=int)
         fresh = np.zeros(k, dtype=bool)  # the matrix was rebuilt during this substep
         stale: dict[int, tuple] = {}  # columns whose predictor was poor: refactorise after
+        owners: dict[int, int] = {}  # columns per matrix: a shared one serves all in one solve
+        for mat in matrices:
+            owners[id(mat)] = owners.get(id(mat), 0) + 1
         active = cols
         while active.size:
             cols = active
             u1, ua, va, ma = alpha_state(cols, a_new[:, cols])
             r, rscale, estate = self._balance(ua, va, ma, W[:, cols], Rd[:, :, :, cols])
             self.stats.max_inverted = max(self.stats.max_inverted, estate.n_inverted)
+            # line search: a step that went past the minimum of the substep's potential along
+            # it (φ'(1) = r·δ > LINE_SEARCH_TRIGGER |φ'(0)|) or inverted an element is cut back
+            # to the secant estimate of that minimum and evaluated again (no solve)
+            phi1 = np.einsum("ij,ij->j", r, step_d[:, cols])
+            inverted = np.any(estate.det <= 0.0, axis=0)
+            back = ((phi1 > LINE_SEARCH_TRIGGER * np.abs(phi0[cols])) | inverted) & (backtracks[cols] < LINE_SEARCH_MAX)
+            if np.any(back):
+                for j in np.flatnonzero(back):
+                    c = cols[j]
+                    slope0 = phi0[c]
+                    s_cut = slope0 / (slope0 - phi1[j]) if phi1[j] > 0 and slope0 < 0 else 0.5
+                    s_cut = float(np.clip(s_cut, LINE_SEARCH_MIN, 0.5 if inverted[j] else 0.9))
+                    step_d[:, c] *= s_cut
+                    phi0[c] *= s_cut
+                    a_new[:, c] = base_a[:, c] + step_d[:, c]
+                    backtracks[c] += 1
+                    self.stats.line_searches += 1
+                keep = ~back
+                if not np.any(keep):
+                    active = cols
+                    continue
+                # the columns that need no cut go on with this evaluation
+                sel = np.flatnonzero(keep)
+                cols, u1, ua, va, ma, r = cols[sel], u1[:, sel], ua[:, sel], va[:, sel], ma[:, sel], r[:, sel]
+                rscale = rscale[sel]
+                estate = _select_element_state(estate, sel)
+                retry = [c for c in active if c not in set(cols.tolist())]
+            else:
+                retry = []
             anchor[0][:, cols], anchor[1][:, cols] = ua, va
             anchor[2][:, cols], anchor[3][:, cols] = r - self.M @ ma, W[:, cols]
             anchor[4][:, :, :, cols] = estate.R
             tol = NEWTON_RTOL * np.max(np.abs(u1 - self.u0[:, None]), axis=0) + NEWTON_ATOL * self.body_size
             delta = self._solve(matrices, cols, r, Q)
+            base_a[:, cols] = a_new[:, cols]
+            step_d[:, cols] = delta
+            phi0[cols] = np.einsum("ij,ij->j", r, delta)
+            backtracks[cols] = 0
             a_new[:, cols] += delta
             self.stats.iterations += cols.size
             total[cols] += 1
             step = c_u * np.max(np.abs(delta), axis=0)  # its displacement, m
-            still = []
+            still = list(retry)
             for j, c in enumerate(cols):
                 if not np.isfinite(step[j]):
                     self._fail(t, r[:, j], rscale[j], estate, j, c)
@@ -577,7 +700,7 @@ class CorotationalStepper:
                 if np.isfinite(ratio):
                     theta[c] = ratio
                     self.stats.max_theta = max(self.stats.max_theta, float(ratio))
-                    if count[c] == 1 and not fresh[c] and ratio > PREDICTOR_REFACTOR:
+                    if count[c] == 1 and not fresh[c] and ratio > PREDICTOR_REFACTOR and owners[id(matrices[c])] == 1:
                         stale[c] = (ua[:, j].copy(), estate.R[:, :, :, j:j + 1].copy(), estate.F[:, :, :, j:j + 1].copy(),
                                     estate.det[:, j:j + 1].copy())
                 if step[j] <= tol[j]:
@@ -589,7 +712,9 @@ class CorotationalStepper:
                             self._fail(t, r[:, j], rscale[j], estate, j, c)
                     else:
                         # refactorise at the state just evaluated and go on from there
-                        matrices[c] = self._new_matrix(ua[:, j], estate, j, self.pretension + W[:m, c])
+                        matrices[c] = self._new_matrix(ua[:, j], _select_element_state(estate, [j]), 0,
+                                                       self.pretension + W[:m, c], dt)
+                        owners[id(matrices[c])] = 1
                         Q[:, :, :, c] = np.einsum("ikn,jkn->ijn", self.body.elasticity.nodal_rotations(
                             Rd[:, :, :, c:c + 1])[:, :, :, 0], matrices[c].nodal)
                         self.stats.refactorisations += 1
@@ -597,13 +722,13 @@ class CorotationalStepper:
                         count[c] = 0
                         last[c] = np.nan
                 still.append(c)
-            active = np.asarray(still, dtype=int)
+            active = np.asarray(sorted(still), dtype=int)
         from ..fem.corotational import ElementState
 
         for c, (uc, Rc, Fc, dc) in stale.items():  # for the next substeps
             if not fresh[c]:
                 matrices[c] = self._new_matrix(uc, ElementState(F=Fc, R=Rc, det=dc), 0,
-                                               self.pretension + W[:m, c])
+                                               self.pretension + W[:m, c], dt)
                 self.stats.refactorisations += 1
         # Newmark updates with the accepted a_{n+1}
         u[...] = u_pred + c_u * a_new

@@ -76,7 +76,7 @@ def build_from_mesh(ctx: StageContext, progress) -> MechanicalModel:
     a_m, a_k = _damping(config, structure)
     act = asm.actuation
     try:
-        return model_from_structure(
+        mech = model_from_structure(
             structure,
             body,
             rayleigh_mass=a_m,
@@ -93,6 +93,21 @@ def build_from_mesh(ctx: StageContext, progress) -> MechanicalModel:
         raise config_error(f"assemble -> {context}{index}", str(exc)) from None
     except ValueError as exc:
         raise config_error("assemble -> actuation", str(exc)) from None
+    if asm.at_equilibrium:
+        progress("equilibrium under the pretension and gravity", 0.7)
+        mech = tangent_at_equilibrium(body, mech, config)
+    return mech
+
+
+def tangent_at_equilibrium(body, mech: MechanicalModel, config: PipelineConfig) -> MechanicalModel:
+    """The linear model at the equilibrium under the pretension and gravity (method.md §10)."""
+    from ..fem.corotational import CorotationalBody, linearised_model, solve_equilibrium
+
+    mat = config.material
+    nonlinear = CorotationalBody.from_mesh(body, mech.free_dofs, young_modulus=mat.young_modulus,
+                                           poisson_ratio=mat.poisson_ratio, density=mat.density,
+                                           gravity=config.assemble.gravity)
+    return linearised_model(nonlinear, mech, solve_equilibrium(nonlinear, mech.pretension))
 
 
 def build_from_files(ctx: StageContext) -> MechanicalModel:
@@ -176,6 +191,7 @@ def model_to_payload(mech: MechanicalModel, descriptor, h: float, scheme: str, m
         "h": float(h),
         "scheme": scheme,
         "mass_kind": mass_kind,
+        **({} if mech.equilibrium is None else {"equilibrium": np.asarray(mech.equilibrium, dtype=float)}),
     }
 
 
@@ -201,6 +217,7 @@ def mechanical_from_artifact(artifact) -> tuple[MechanicalModel, float, str]:
         tension_max=np.asarray(d["tension_max"], dtype=float),
         rayleigh_mass=float(d["rayleigh_mass"]),
         rayleigh_stiffness=float(d["rayleigh_stiffness"]),
+        equilibrium=np.asarray(d["equilibrium"], dtype=float) if "equilibrium" in d else None,
     )
     return mech, float(d["h"]), str(d["scheme"])
 
