@@ -503,3 +503,24 @@ def test_assemble_linearises_at_the_equilibrium_under_gravity(tmp_path):
     assert np.linalg.norm(moved - predicted) < 5 * eps * np.linalg.norm(moved)
     code, _ = _assemble(tmp_path, "  gravity: [0.0, 0.0, -9.81]\n  linearisation: rest\n", "bad")
     assert code == 2
+
+
+def test_batched_trajectories_are_the_single_ones(small_motion):
+    """Several trajectories integrated together give each one's own run to within Newton's
+    tolerance (a lone trajectory refactorises its own matrix, batched ones share one, so the
+    iterations differ; the integrator does not)."""
+    mesh, mech, body, eq, lin, G = small_motion
+    rng = np.random.default_rng(7)
+    U = np.repeat(rng.uniform(-0.05, 0.3, (6, 2, 3)), 4, axis=0)  # (24, 2, 3): holds of 4 periods
+    plant = CorotationalPlant.build(body, mech, H, equilibrium=eq)
+    together = list(plant.iterate(U))
+    for c in range(3):
+        alone = list(CorotationalPlant.build(body, mech, H, equilibrium=eq).iterate(U[:, :, c]))
+        for (x, ym, yt), (x1, ym1, yt1) in zip(together, alone):
+            scale = max(np.abs(ym1).max(), 1e-12)
+            assert np.abs(ym[:, c] - ym1[:, 0]).max() <= 1e-4 * scale  # NEWTON_RTOL = 3e-5
+    # the outputs of the deformed body: the cable rows are the shortening from the equilibrium
+    x, ym, yt = together[-1]
+    u = eq.u[:, None] + x[mech.n:]
+    short = body.cables.lengths(eq.u)[:, 0][:, None] - body.cables.lengths(u)
+    assert np.allclose(ym[2:], short, rtol=1e-12, atol=1e-15)

@@ -66,9 +66,17 @@ body turning as a whole is exact (the mass is isotropic per node) and on the tru
 - within a substep when two successive corrections contract by less than
   ``THETA_REFACTOR``, or after ``NEWTON_MAX_ITER`` corrections.
 
-A substep that does not converge with a fresh matrix raises :class:`NewtonFailure` (exit 3),
-naming the time, the residual and the element farthest from its rest shape. At the
-equilibrium ``S`` is the linear plant's ``S_α`` of the tangent model.
+With the damping's rotations frozen over a substep, the residual is the gradient of the
+substep's potential ``Ψ(a) = ½(1 − α_m) aᵀMa + (Mā + Dv̄)ᵀa + ½c_γ aᵀDa + Φ(u_α(a))/c_β``
+(``Φ = W + Σλℓ − f_extᵀu``, the bars the parts of the α-states that do not depend on ``a``).
+A step that goes past the minimum of ``Ψ`` along it (``r(a + δ)·δ > ½ |r(a)·δ|``, free with the
+next residual) or inverts an element is cut back to the secant estimate of that minimum
+(``LINE_SEARCH_*``). A substep that still does not converge with a fresh matrix is integrated
+again as two halves, for that trajectory alone, down to ``1/2^MAX_SUBDIVISIONS`` of a
+substep (a violent input step is a strongly nonlinear local problem at the cable ends, as a
+static load that needs continuation); beyond, the plant raises :class:`NewtonFailure`
+(exit 3), naming the time, the residual and the element farthest from its rest shape. At
+the equilibrium ``S`` is the linear plant's ``S_α`` of the tangent model.
 
 Columns (several trajectories) are integrated together, the elements of all of them in one
 vectorised pass; each column keeps its own matrix once it has needed a refactorisation
@@ -84,7 +92,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import InputError, NumericalError
-from ..fem.corotational import CorotationalBody, Equilibrium, output_combinations, solve_equilibrium
+from ..fem.corotational import (
+    CorotationalBody,
+    ElementState,
+    Equilibrium,
+    output_combinations,
+    solve_equilibrium,
+)
 from ..fem.types import MechanicalModel
 from ..model.linsolve import Factor, factorize
 from .plant import DEFAULT_RHO_INF, ParameterError, generalized_alpha_parameters
@@ -256,8 +270,6 @@ class StepperStats:
 
 def _select_element_state(state, columns):
     """The columns ``columns`` of an element state."""
-    from ..fem.corotational import ElementState
-
     idx = np.asarray(columns, dtype=int)
     return ElementState(F=state.F[:, :, :, idx], R=state.R[:, :, :, idx], det=state.det[:, idx])
 
@@ -521,16 +533,15 @@ class CorotationalStepper:
     def _advance(self, u, v, a, W, matrices, theta, anchor, t, dt, cols, depth) -> None:
         """Advance the columns ``cols`` by ``dt`` in place, subdividing for a column whose
         Newton iteration fails (module notes): that column alone is integrated again with two
-        steps of ``dt / 2`` (recursively, at most ``MAX_SUBDIVISIONS`` times), so that no
-        column's result depends on which others share its batch."""
+        steps of ``dt / 2`` (recursively, at most ``MAX_SUBDIVISIONS`` times): how a column is
+        integrated does not depend on which others share its batch (its Newton iterations
+        do, within the tolerance: a shared matrix is not refactorised)."""
         sub = [u[:, cols], v[:, cols], a[:, cols]]
         mats = [matrices[c] for c in cols]
         th = theta[cols]
         anc = [anchor[0][:, cols], anchor[1][:, cols], anchor[2][:, cols], anchor[3][:, cols],
                anchor[4][:, :, :, cols]]
         if depth:  # a subdivided step: its own matrix at this dt, at the anchor's state
-            from ..fem.corotational import ElementState
-
             for i, c in enumerate(cols):
                 if mats[i].dt != dt:
                     es = self.body.elasticity.element_state(anc[0][:, i])
@@ -723,8 +734,6 @@ class CorotationalStepper:
                         last[c] = np.nan
                 still.append(c)
             active = np.asarray(sorted(still), dtype=int)
-        from ..fem.corotational import ElementState
-
         for c, (uc, Rc, Fc, dc) in stale.items():  # for the next substeps
             if not fresh[c]:
                 matrices[c] = self._new_matrix(uc, ElementState(F=Fc, R=Rc, det=dc), 0,
@@ -934,3 +943,37 @@ class CorotationalPlant:
         if self.W is None:
             return None
         return self.W.T @ self.sampled(state)
+
+    # -- many trajectories at once (stage bound) --------------------------------------------
+    def iterate(self, inputs: np.ndarray, progress: Callable[[str, float], None] | None = None
+                ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Yield ``(x, y_m, y_t)`` at ``t = 0, h, …, T h`` for ``k`` trajectories from rest.
+
+        The columns are integrated together (one vectorised element pass, shared solves while
+        they share the equilibrium's matrix; :class:`CorotationalStepper`). The outputs are
+        those of the deformed body (class notes), not ``C q``.
+
+        Parameters
+        ----------
+        inputs : (T, m + n_force, k) float, N
+            Cable inputs ``λ − λ0`` then load coordinates (a (T, m) array is one trajectory).
+        progress : callable(str, float) or None
+
+        Yields
+        ------
+        x : (2n, k) float
+            ``(v, u − u0)``.
+        y_m : (p_m, k) float
+        y_t : (p_t, k) float
+        """
+        U = self.stepper._check_inputs(inputs)
+        T, _, k = U.shape
+        state = self.stepper.rest_state(k)
+        for t in range(T + 1):
+            ym, yt = self.outputs_batch(state)
+            yield self.stepper.sample(state), ym, yt
+            if t == T:
+                break
+            state = self.stepper.step(state, U[t])
+            if progress is not None and (t + 1) % PROGRESS_EVERY == 0:
+                progress("nonlinear plant", (t + 1) / T)
