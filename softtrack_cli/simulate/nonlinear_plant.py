@@ -53,13 +53,17 @@ Newton (modified). Each substep:
 The matrix ``S = (1 − α_m) M + (1 − α_f)γΔt D̃ + (1 − α_f)βΔt² K̃`` (``K̃`` the consistent
 static tangent, ``D̃ = a_M M + a_K K_R``, at a state ``ũ``: :meth:`CorotationalStepper.
 _new_matrix`) is reused, *warped* by the nodes' rotations since ``ũ``: solves are
-``Q S⁻¹ Qᵀ`` with ``Q`` the block-diagonal nodal rotations
+``Q S⁻¹ Qᵀ`` with ``Q`` the block-diagonal rotations of the nodes since ``ũ``, taken at the
+anchor for the predictor and at the substep's first iterate for its corrections (a warp
+that lagged a substep behind turned a freshly built matrix back by the substep's rotation:
+on a corner step of bound, 0.1 rad at the tip, which doubled the corrections), nodal rotations
 (:meth:`~softtrack_cli.fem.corotational.CorotationalElasticity.nodal_rotations`), which for a
 body turning as a whole is exact (the mass is isotropic per node) and on the trunk removes
 88 % of the drift of ``K_R``. It is refactorised (at the state of a residual evaluation)
 
-- after a substep whose predictor erred by more than ``PREDICTOR_REFACTOR`` of its step, for a
-  column that has a matrix of its own (columns that share one, several trajectories
+- after substeps whose predictor erred by more than ``PREDICTOR_REFACTOR`` of its step, once
+  they have cost ``REFACTOR_BUDGET`` corrections beyond one each, for a column that has a
+  matrix of its own (columns that share one, several trajectories
   integrated together, keep sharing it: each of its solves serves all of them, and the
   warping keeps it good: 3.0 solves per substep without these refactorisations on the
   trunk's beyond-workspace scenario, 2.3 with them);
@@ -153,6 +157,13 @@ LINE_SEARCH_MIN: float = 0.1
 #: to 1.5 N at once on the trunk) is a strongly nonlinear local problem at the cable's end
 #: in one substep, and a shorter step moves the overdamped local modes less.
 MAX_SUBDIVISIONS: int = 4
+
+#: A column's matrix is refactorised once the substeps with a poor predictor have cost this
+#: many corrections beyond one each since it was built. Measured on the trunk: 5 keeps the
+#: 5 mm point to point's Newton error at 5e-4 mm (2.5 solves per substep) and halves the
+#: refactorisations of a corner step of bound (54 against 97 over 20 periods, for the same
+#: 480 corrections); 20 lets the matrices age: 2.1e-3 mm and 2.7 solves per substep.
+REFACTOR_BUDGET: int = 5
 
 #: Iterations per substep before the matrix is refactorised (and, with a fresh matrix,
 #: before the substep fails).
@@ -295,7 +306,7 @@ class _Matrix:
     built from (``S = (1−α_m) M + (1−α_f)γΔt D̃ + (1−α_f)βΔt² K̃``), the state ``u`` and the
     nodal rotations there (3, 3, N_free), which its warping is measured from."""
 
-    __slots__ = ("factor", "K", "D", "u", "nodal", "dt")
+    __slots__ = ("factor", "K", "D", "u", "nodal", "dt", "extra")
 
     def __init__(self, factor: Factor, K: sp.csr_matrix, D: sp.csr_matrix, u: np.ndarray,
                  nodal: np.ndarray, dt: float) -> None:
@@ -305,6 +316,7 @@ class _Matrix:
         self.u = u
         self.nodal = nodal
         self.dt = dt
+        self.extra = 0  # corrections beyond one per substep spent with it after poor predictions
 
 
 class CorotationalStepper:
@@ -524,29 +536,34 @@ class CorotationalStepper:
             R_now = state.anchor[4] if state.anchor is not None else np.repeat(self._R0, k, axis=3)
             a -= (1.0 - self.alpha_m) * self._solve(base, np.arange(k), df, self._warps(base, R_now))
         t = state.t
+        shorter: dict[tuple[int, float], _Matrix] = {}  # matrices of subdivided steps, this period
         for i in range(self.substeps):
-            self._advance(u, v, a, W, matrices, theta, anchor, t, self.dt, np.arange(k), 0)
+            self._advance(u, v, a, W, matrices, theta, anchor, t, self.dt, np.arange(k), 0, shorter)
             t += self.dt
         return NonlinearState(u=u, v=v, a=a, w=W.copy(), t=state.t + self.h,
                               matrices=tuple(matrices), theta=theta, anchor=tuple(anchor))
 
-    def _advance(self, u, v, a, W, matrices, theta, anchor, t, dt, cols, depth) -> None:
+    def _advance(self, u, v, a, W, matrices, theta, anchor, t, dt, cols, depth, shorter) -> None:
         """Advance the columns ``cols`` by ``dt`` in place, subdividing for a column whose
         Newton iteration fails (module notes): that column alone is integrated again with two
         steps of ``dt / 2`` (recursively, at most ``MAX_SUBDIVISIONS`` times): how a column is
         integrated does not depend on which others share its batch (its Newton iterations
-        do, within the tolerance: a shared matrix is not refactorised)."""
+        do, within the tolerance: a shared matrix is not refactorised). ``shorter`` keeps the
+        matrices built for the shorter steps, per column and step, for the rest of the period.
+        """
         sub = [u[:, cols], v[:, cols], a[:, cols]]
         mats = [matrices[c] for c in cols]
         th = theta[cols]
         anc = [anchor[0][:, cols], anchor[1][:, cols], anchor[2][:, cols], anchor[3][:, cols],
                anchor[4][:, :, :, cols]]
-        if depth:  # a subdivided step: its own matrix at this dt, at the anchor's state
+        if depth:  # a subdivided step: a matrix for this dt (built at the anchor's state)
             for i, c in enumerate(cols):
-                if mats[i].dt != dt:
+                key = (int(c), dt)
+                if key not in shorter:
                     es = self.body.elasticity.element_state(anc[0][:, i])
-                    mats[i] = self._new_matrix(anc[0][:, i], es, 0, self.pretension + W[:self.body.m, c], dt)
+                    shorter[key] = self._new_matrix(anc[0][:, i], es, 0, self.pretension + W[:self.body.m, c], dt)
                     self.stats.refactorisations += 1
+                mats[i] = shorter[key]
         try:
             work = [x.copy() for x in sub]
             wanc = [x.copy() for x in anc]
@@ -557,13 +574,15 @@ class CorotationalStepper:
                 raise NewtonFailure(exc.time, exc.residual, exc.element, int(cols[exc.column]),
                                     exc.detail + f" (after {depth} halvings of the substep)") from None
             bad = exc.column
+            if depth:  # its matrix for this dt failed: the halves build their own
+                shorter.pop((int(cols[bad]), dt), None)
             good = np.delete(np.arange(cols.size), bad)
             if good.size:
-                self._advance(u, v, a, W, matrices, theta, anchor, t, dt, cols[good], depth)
+                self._advance(u, v, a, W, matrices, theta, anchor, t, dt, cols[good], depth, shorter)
             c = cols[bad:bad + 1]
             self.stats.subdivisions += 1
-            self._advance(u, v, a, W, matrices, theta, anchor, t, dt / 2, c, depth + 1)
-            self._advance(u, v, a, W, matrices, theta, anchor, t + dt / 2, dt / 2, c, depth + 1)
+            self._advance(u, v, a, W, matrices, theta, anchor, t, dt / 2, c, depth + 1, shorter)
+            self._advance(u, v, a, W, matrices, theta, anchor, t + dt / 2, dt / 2, c, depth + 1, shorter)
             return
         u[:, cols], v[:, cols], a[:, cols] = work
         theta[cols] = wth
@@ -571,8 +590,10 @@ class CorotationalStepper:
             x[:, cols] = y
         anchor[4][:, :, :, cols] = wanc[4]
         for i, c in enumerate(cols):
-            # a matrix built for a shorter step stays with that step
-            matrices[c] = wmats[i] if wmats[i].dt == self.dt else matrices[c]
+            if wmats[i].dt == self.dt:
+                matrices[c] = wmats[i]
+            else:  # a matrix rebuilt within a shorter step stays with that step
+                shorter[(int(c), dt)] = wmats[i]
 
     def _solve(self, matrices, cols, rhs, Q: np.ndarray) -> np.ndarray:
         """``−Q S⁻¹ Qᵀ rhs`` with each column's matrix and warp ``Q`` (3, 3, N_free, k_all)."""
@@ -641,6 +662,7 @@ class CorotationalStepper:
         base_a, step_d = a.copy(), delta
         phi0 = np.einsum("ij,ij->j", r_lin, delta)
         backtracks = np.zeros(k, dtype=int)
+        warped = np.zeros(k, dtype=bool)  # the warp follows this substep's first iterate
         # Newton on the residual: at least one correction; an iterate is accepted when the
         # correction that produced it is below tol (its error is then a fraction of tol:
         # the ratio of successive corrections is not a reliable error estimate here, the
@@ -649,7 +671,7 @@ class CorotationalStepper:
         count = np.zeros(k, dtype=int)  # nonlinear corrections with the current matrix
         total = np.ones(k, dtype=int)
         fresh = np.zeros(k, dtype=bool)  # the matrix was rebuilt during this substep
-        stale: dict[int, tuple] = {}  # columns whose predictor was poor: refactorise after
+        poor: dict[int, tuple] = {}  # columns whose predictor was poor, at its first evaluation
         owners: dict[int, int] = {}  # columns per matrix: a shared one serves all in one solve
         for mat in matrices:
             owners[id(mat)] = owners.get(id(mat), 0) + 1
@@ -691,6 +713,13 @@ class CorotationalStepper:
             anchor[0][:, cols], anchor[1][:, cols] = ua, va
             anchor[2][:, cols], anchor[3][:, cols] = r - self.M @ ma, W[:, cols]
             anchor[4][:, :, :, cols] = estate.R
+            # the warp of each matrix to the rotations of this substep's first iterate (then
+            # fixed: a warp that changed from one correction to the next would change the
+            # iteration, and the stiff modes with it)
+            first = np.flatnonzero(~warped[cols])
+            if first.size:
+                Q[:, :, :, cols[first]] = self._warps([matrices[c] for c in cols[first]], estate.R[:, :, :, first])
+                warped[cols[first]] = True
             tol = NEWTON_RTOL * np.max(np.abs(u1 - self.u0[:, None]), axis=0) + NEWTON_ATOL * self.body_size
             delta = self._solve(matrices, cols, r, Q)
             base_a[:, cols] = a_new[:, cols]
@@ -712,8 +741,8 @@ class CorotationalStepper:
                     theta[c] = ratio
                     self.stats.max_theta = max(self.stats.max_theta, float(ratio))
                     if count[c] == 1 and not fresh[c] and ratio > PREDICTOR_REFACTOR and owners[id(matrices[c])] == 1:
-                        stale[c] = (ua[:, j].copy(), estate.R[:, :, :, j:j + 1].copy(), estate.F[:, :, :, j:j + 1].copy(),
-                                    estate.det[:, j:j + 1].copy())
+                        poor[c] = (ua[:, j].copy(), estate.R[:, :, :, j:j + 1].copy(), estate.F[:, :, :, j:j + 1].copy(),
+                                   estate.det[:, j:j + 1].copy())
                 if step[j] <= tol[j]:
                     continue  # converged: the error left is a fraction of this correction
                 slow = np.isfinite(ratio) and ratio > THETA_REFACTOR
@@ -726,16 +755,21 @@ class CorotationalStepper:
                         matrices[c] = self._new_matrix(ua[:, j], _select_element_state(estate, [j]), 0,
                                                        self.pretension + W[:m, c], dt)
                         owners[id(matrices[c])] = 1
-                        Q[:, :, :, c] = np.einsum("ikn,jkn->ijn", self.body.elasticity.nodal_rotations(
-                            Rd[:, :, :, c:c + 1])[:, :, :, 0], matrices[c].nodal)
+                        Q[:, :, :, c] = np.eye(3)[:, :, None]  # built at the iterate it corrects
                         self.stats.refactorisations += 1
                         fresh[c] = True
                         count[c] = 0
                         last[c] = np.nan
                 still.append(c)
             active = np.asarray(sorted(still), dtype=int)
-        for c, (uc, Rc, Fc, dc) in stale.items():  # for the next substeps
-            if not fresh[c]:
+        # refactorise a column whose poor predictions have cost, since its matrix was built,
+        # as many extra corrections as a refactorisation is worth (for the next substeps)
+        for c, (uc, Rc, Fc, dc) in poor.items():
+            mat = matrices[c]
+            if fresh[c]:
+                continue
+            mat.extra += int(total[c]) - 2  # beyond the predictor and one correction
+            if mat.extra >= REFACTOR_BUDGET:
                 matrices[c] = self._new_matrix(uc, ElementState(F=Fc, R=Rc, det=dc), 0,
                                                self.pretension + W[:m, c], dt)
                 self.stats.refactorisations += 1
