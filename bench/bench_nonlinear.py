@@ -20,7 +20,8 @@ Makefile's OUT is ``build/trunk``) and the config for the material, then prints:
     python bench/bench_nonlinear.py [--out build/trunk] [--config configs/trunk.yaml]
         [--substeps 5] [--scenarios sinusoid push] [--accuracy] [--bound 8 --bound-periods 50]
 
-Timings are wall times of one run on a shared machine; use ``farm-bench`` for figures.
+Scenario and batch times are CPU seconds of this process (``time.process_time``: robust to
+other work on a shared machine); use ``farm-bench`` for whole-process figures.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ def main() -> None:
     ap.add_argument("--substeps", type=int, default=None, help="nonlinear substeps (default: the plant's)")
     ap.add_argument("--scenarios", nargs="*", default=["point-to-point", "push", "sinusoid", "beyond-workspace"])
     ap.add_argument("--accuracy", action="store_true", help="also run each scenario at 20 substeps")
+    ap.add_argument("--no-reference", action="store_true", help="skip the linear plant's run of each scenario")
     ap.add_argument("--bound", type=int, default=0, help="bound trajectories integrated together")
     ap.add_argument("--bound-periods", type=int, default=50)
     args = ap.parse_args()
@@ -127,17 +129,18 @@ def run(args) -> None:
     for sc in scenarios:
         nl = CorotationalPlant.build(body, mech, h, substeps=substeps, equilibrium=eq, load=load,
                                      force_basis=basis, W=design.reduced.W)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = run_scenario(sc, design, nl, limits)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         s = nl.stepper.stats
-        ref = run_scenario(sc, design, linear, limits)
-        diff = 1e3 * np.abs(res.y_t[:, :3] - ref.y_t[:, :3]).max()
         reach = 1e3 * np.linalg.norm(res.y_t[:, :3], axis=1).max()
-        line = (f"{sc.name}: {sc.T} periods ({sc.T * h:.1f} s) in {wall:.2f} s = {1e3 * wall / sc.T:.1f} ms/period "
-                f"({sc.T * h / wall:.2f}× real time); {s.iterations / s.substeps:.2f} solves/substep, "
+        line = (f"{sc.name}: {sc.T} periods ({sc.T * h:.1f} s) in {cpu:.2f} s of CPU = {1e3 * cpu / sc.T:.1f} ms/period "
+                f"({sc.T * h / cpu:.2f}× real time; wall {wall:.2f} s); {s.iterations / s.substeps:.2f} solves/substep, "
                 f"{s.refactorisations} refactorisations, {s.subdivisions} subdivisions, {s.line_searches} line searches; "
-                f"tip reach {reach:.2f} mm, max |tip − linear (20 substeps)| {diff:.4f} mm")
+                f"tip reach {reach:.2f} mm")
+        if not args.no_reference:
+            ref = run_scenario(sc, design, linear, limits)
+            line += f", max |tip − linear (20 substeps)| {1e3 * np.abs(res.y_t[:, :3] - ref.y_t[:, :3]).max():.4f} mm"
         if args.accuracy:
             fine = CorotationalPlant.build(body, mech, h, substeps=20, equilibrium=eq, load=load,
                                            force_basis=basis, W=design.reduced.W)
@@ -162,16 +165,17 @@ def run(args) -> None:
         stepper = CorotationalStepper(body, mech.M, (mech.rayleigh_mass, mech.rayleigh_stiffness), mech.pretension,
                                       h, substeps=substeps, equilibrium=eq)
         state = stepper.rest_state(cols.size)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         reach = np.zeros(cols.size)
         for t in range(periods):
             state = stepper.step(state, U[t][:, cols])
             reach = np.maximum(reach, np.linalg.norm((body.marker_rows @ (state.u - eq.u[:, None]))[:3], axis=0))
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         s = stepper.stats
-        per = wall / (periods * cols.size)
+        per = cpu / (periods * cols.size)
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        print(f"bound: {cols.size} of {K} trajectories × {periods} periods in {wall:.1f} s = {1e3 * per:.1f} ms per "
+        print(f"bound: {cols.size} of {K} trajectories × {periods} periods in {cpu:.1f} s of CPU (wall {wall:.1f} s) = "
+              f"{1e3 * per:.1f} ms per "
               f"trajectory-period; {s.iterations / s.substeps:.2f} solves/substep, {s.refactorisations} "
               f"refactorisations, {s.subdivisions} subdivisions, at most {s.max_inverted} inverted elements; tip reach "
               f"up to {1e3 * reach.max():.1f} mm; peak memory {rss:.0f} MB")
