@@ -61,7 +61,6 @@ simulate:
   sinusoid: {amplitude: 0.005, frequency: 0.5, duration: 10.0, axis: x}
   trajectories:
     - {name: figure8, kind: figure8, size: [0.005, 0.0025], period: 4.0, repetitions: 2}
-    - {name: sine-3Hz, kind: sine, amplitude: 0.005, frequency: 3.0, duration: 3.0}
 
 certify:
   # the gains must hold on other models of the same robot, not only on the design model:
