@@ -43,3 +43,40 @@ class NumericalError(SofttrackError):
     re-check, a factorisation that broke down) (exit 3: no design or proof came out)."""
 
     exit_code = 3
+
+
+class OutputFolderError(SofttrackError):
+    """The artifact folder cannot hold the results: it is a file, lies under a file, is
+    read-only or not writable by this user (exit 2: the folder is the user's choice)."""
+
+    exit_code = 2
+
+
+class StorageError(SofttrackError):
+    """Writing a result failed for want of room: the disk or the quota is full, or a file-size
+    limit was reached (exit 1: nothing is wrong with the input; the previous file is kept)."""
+
+    exit_code = 1
+
+
+class ResourceError(SofttrackError):
+    """The machine ran out of memory, or a worker process died under a stage (exit 1)."""
+
+    exit_code = 1
+
+
+class Terminated(BaseException):
+    """SIGTERM (or SIGINT sent to the process only), raised in the main thread so that the
+    running stage unwinds like on Ctrl-C: temporary files are removed and the previous
+    artifacts stay (exit ``128 + signal``: 143 for SIGTERM).
+
+    A ``BaseException``, as ``KeyboardInterrupt`` is: no ``except Exception`` may swallow it.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = int(signum)
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum

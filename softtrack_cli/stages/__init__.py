@@ -9,6 +9,7 @@ to date (unless ``--force``), and write the result atomically with its provenanc
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import time
@@ -16,9 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from ..artifacts import Artifact, artifact_path, open_artifact, staleness, write_artifact
+from ..artifacts import (Artifact, artifact_path, open_artifact, prepare_folder, remove_stale_temporaries, staleness,
+                         write_artifact)
 from ..config import PipelineConfig, load_config
-from ..errors import ArtifactError, ConfigError, InputError, SofttrackError
+from ..errors import ArtifactError, ConfigError, InputError, ResourceError, SofttrackError
 
 
 class StageFailed(SofttrackError):
@@ -167,11 +169,13 @@ def run_stage_for(stage_name: str, config: PipelineConfig, base_dir: Path, out: 
     upstream = {name: fresh_artifact(name, config, base_dir, out) for name in stage.upstream(config)}
     sections = provenance_sections(stage, config, base_dir)
     target = artifact_path(out, stage_name)
+    remove_stale_temporaries(out)  # what writers killed earlier left (never a live writer's)
     if target.exists() and not force:
         try:
             existing = open_artifact(target, stage_name)
             if staleness(existing, sections, upstream) is None:
-                os.utime(target)  # so that make sees the target as new
+                with contextlib.suppress(OSError):  # a read-only folder: nothing to redo all the same
+                    os.utime(target)  # so that make sees the target as new
                 reporter.info(f"{stage_name}: {target} is up to date (use --force to recompute)")
                 failure = stage.outcome(existing) if stage.outcome is not None else None
                 if failure:
@@ -179,9 +183,14 @@ def run_stage_for(stage_name: str, config: PipelineConfig, base_dir: Path, out: 
                 return target
         except ArtifactError:
             pass  # unreadable or foreign: recompute and replace it
+    prepare_folder(out)  # a folder that cannot take the result is refused before the work
     ctx = StageContext(config=config, base_dir=base_dir, out_dir=out, reporter=reporter, inputs=upstream)
     start = time.perf_counter()
-    output = stage.compute(ctx)
+    try:
+        output = stage.compute(ctx)
+    except MemoryError:
+        raise ResourceError(f"{stage_name}: out of memory (the model is too large for this machine: a coarser "
+                            "mesh, a lower reduce.order or fewer bound trajectories need less)") from None
     timings = {"stage_s": time.perf_counter() - start, **output.timings}
     write_artifact(target, stage_name, output.payload, config_sections=sections, upstream=upstream, timings=timings)
     written = [write() for write in output.side_files]
