@@ -6,13 +6,17 @@ one place, :func:`main`:
 
 ====  ==============================================================
 0     success (or the artifact was already up to date)
-1     a verdict that fails (``certify``: not certified), or an internal error
+1     a verdict that fails (``certify``: not certified), an internal error, or the machine
+      failed the run: a full disk, no memory left, a worker process killed
 2     bad input: config, mesh, matrix file, missing/stale/wrong artifact, usage,
-      a missing or unreadable committed file of ``run --check DIR``
+      a missing or unreadable committed file of ``run --check DIR``, an artifact folder
+      that cannot be written (a file, under a file, read-only)
 3     no design or proof: undetectable, infeasible, unstable, or a numerical failure
       (an inaccurate solver status, a failed re-check, a broken factorisation)
 4     ``run --check DIR``: the regenerated gains or certificate drifted from DIR's
       beyond the config's ``check`` tolerances (the loop is still certified)
+130   interrupted (Ctrl-C); 143: terminated (SIGTERM). The running stages write nothing and
+      remove their temporary files; finished stages keep their artifacts
 ====  ==============================================================
 
 Set ``SOFTTRACK_DEBUG=1`` to see a traceback for internal errors.
@@ -20,6 +24,7 @@ Set ``SOFTTRACK_DEBUG=1`` to see a traceback for internal errors.
 
 from __future__ import annotations
 
+import errno
 import os
 import sys
 from pathlib import Path
@@ -135,15 +140,33 @@ def run_command(
                    jobs=jobs)
 
 
+#: Operating-system errors that only writing meets: one message each, not "a bug".
+_WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS}
+
+
+def _refuse_empty_out(argv: list[str]) -> None:
+    """``--out ""`` is refused: an empty path would be the current folder."""
+    from .errors import ConfigError
+
+    for i, arg in enumerate(argv):
+        if (arg in ("--out", "-o") and i + 1 < len(argv) and argv[i + 1].strip() == "") or arg == "--out=":
+            raise ConfigError('--out "": an empty artifact folder; give a folder (e.g. --out build/robot), or '
+                              "leave --out out for the config's output_dir or build/<config name>")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: run the app and map errors to exit codes and messages."""
+    from .errors import Terminated
+    from .processes import terminate_like_interrupt
     from .ui import print_error
 
+    args = list(sys.argv[1:] if argv is None else argv)
     try:
-        with thread_limits():
+        with terminate_like_interrupt(), thread_limits():
+            _refuse_empty_out(args)
             # outside standalone mode typer returns, not raises, the exit code of a typer.Exit
             # and of Ctrl-C (130)
-            code = app(args=argv, standalone_mode=False)
+            code = app(args=args, standalone_mode=False)
         if code == 130:
             raise KeyboardInterrupt
         if isinstance(code, int) and not isinstance(code, bool) and code != 0:
@@ -156,13 +179,28 @@ def main(argv: list[str] | None = None) -> None:
     except typer.Abort:
         print_error("aborted")
         sys.exit(130)
+    except Terminated as exc:
+        print_error(f"terminated (signal {exc.signum}): the running stage(s) wrote nothing, their temporary files "
+                    "are removed (finished stages keep their artifacts)")
+        sys.exit(exc.exit_code)
     except KeyboardInterrupt:
         print_error("interrupted: the running stage(s) wrote nothing (finished stages keep their artifacts)")
         sys.exit(130)
+    except MemoryError:
+        print_error("out of memory: the model is too large for this machine (a coarser mesh, a lower reduce.order "
+                    "or fewer bound trajectories need less)")
+        sys.exit(1)
     except Exception as exc:  # click usage errors and anything unexpected
         if callable(getattr(exc, "show", None)) and isinstance(getattr(exc, "exit_code", None), int):
             exc.show()  # a usage error (unknown option, missing argument): exit code 2
             sys.exit(exc.exit_code)
+        if isinstance(exc, OSError) and exc.filename is not None and exc.errno in _WRITE_ERRNOS:
+            from .artifacts import os_error
+
+            mapped = os_error(exc, Path(exc.filename))
+            if isinstance(mapped, SofttrackError):
+                print_error(str(mapped))
+                sys.exit(mapped.exit_code)
         if os.environ.get("SOFTTRACK_DEBUG"):
             raise
         print_error(

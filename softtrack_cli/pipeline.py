@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from .artifacts import artifact_path
-from .errors import ConfigError, InputError, SofttrackError
+from .errors import ConfigError, InputError, SofttrackError, Terminated
 from .stages import STAGES, StageFailed, run_stage
 
 ORDER = ("mesh", "assemble", "reduce", "bound", "synth-observer", "synth-controller", "simulate", "certify")
@@ -117,38 +117,50 @@ class _StageRun:
 def _stage_in_process(stage: str, config: str, out: str, force: bool, quiet: bool, verbose: bool,
                       width: int, terminal: bool) -> _StageRun:
     """Run one stage with its messages captured (the body of a worker process)."""
+    from .processes import stage_running, stop_signal
     from .threads import thread_limits
     from .ui import Reporter
 
     stdout, stderr = io.StringIO(), io.StringIO()
     reporter = Reporter(quiet=quiet, verbose=verbose, file=stdout, error_file=stderr, width=width,
                         terminal=terminal)
-    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C stops the stage cleanly
     with thread_limits():
         try:
-            path = run_stage(stage, Path(config), out_dir=Path(out), force=force, reporter=reporter)
+            with stage_running():  # Ctrl-C or SIGTERM stops the stage cleanly
+                path = run_stage(stage, Path(config), out_dir=Path(out), force=force, reporter=reporter)
         except KeyboardInterrupt:
-            return _StageRun(None, stdout.getvalue(), stderr.getvalue(), "interrupted", 130)
+            return _StageRun(None, stdout.getvalue(), stderr.getvalue(), "interrupted", 128 + (stop_signal() or 2))
         except StageFailed as exc:
             return _StageRun(str(artifact_path(Path(out), stage)), stdout.getvalue(), stderr.getvalue(),
                              str(exc), exc.exit_code, failed_verdict=True)
         except SofttrackError as exc:
             return _StageRun(None, stdout.getvalue(), stderr.getvalue(), str(exc), exc.exit_code)
-        finally:
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
     return _StageRun(str(path), stdout.getvalue(), stderr.getvalue())
 
 
-def _ignore_interrupts() -> None:
-    """A worker waiting for its next stage ignores Ctrl-C (the parent stops the run)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+def _stop_workers(pool: Any) -> None:
+    """Ask every worker of ``pool`` to stop its stage (they unwind as on Ctrl-C: their
+    temporary files are removed); a worker that has ended already is skipped."""
+    for process in list(getattr(pool, "_processes", {}).values()):
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            if process.is_alive():
+                os.kill(process.pid, signal.SIGTERM)
 
 
 def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: bool, reporter: Any,
                   jobs: int) -> tuple[list[Path], StageFailed | None]:
-    """:func:`run_pipeline` with up to ``jobs`` stages at once (each in a fresh process)."""
+    """:func:`run_pipeline` with up to ``jobs`` stages at once (each in a fresh process).
+
+    The workers die with this process (:mod:`softtrack_cli.processes`): killed by any
+    signal, even SIGKILL, it leaves no worker running and nothing written after it. Stopped by
+    Ctrl-C or SIGTERM, it stops the running stages first, and they write nothing.
+    """
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    from .errors import ResourceError
+    from .processes import init_worker
 
     jobs = min(jobs, len(stages))
     needs = {s: {u for u in STAGES[s].upstream(cfg) if u in stages} for s in stages}
@@ -162,41 +174,55 @@ def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: b
     # spawn: fresh processes, so no solver thread state is inherited through a fork
     status = reporter.status("starting") if hasattr(reporter, "status") else contextlib.nullcontext(None)
     with (ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                              initializer=_ignore_interrupts) as pool,
+                              initializer=init_worker, initargs=(os.getpid(),)) as pool,
           status as show):
         running: dict[Any, str] = {}
-        while True:
-            if not stop:
-                started = set(results) | set(running.values())
-                for s in stages:
-                    ok = all(u in results and (results[u].error is None or results[u].failed_verdict)
-                             for u in needs[s])
-                    if s not in started and ok and len(running) < jobs:
-                        running[pool.submit(_stage_in_process, s, *options)] = s
-            if not running:
-                break
-            if show is not None:
-                show(f"running {', '.join(s for s in stages if s in running.values())}")
-            finished, _ = wait(running, return_when=FIRST_COMPLETED)
-            for future in finished:
-                stage = running.pop(future)
-                results[stage] = future.result()
-                if results[stage].error is not None and not results[stage].failed_verdict:
-                    stop = True
-            while printed < len(stages) and stages[printed] in results:  # in pipeline order
-                run = results[stages[printed]]
-                sys.stdout.write(run.stdout)
-                sys.stderr.write(run.stderr)
-                printed += 1
-            sys.stdout.flush()
+        try:
+            while True:
+                if not stop:
+                    started = set(results) | set(running.values())
+                    for s in stages:
+                        ok = all(u in results and (results[u].error is None or results[u].failed_verdict)
+                                 for u in needs[s])
+                        if s not in started and ok and len(running) < jobs:
+                            running[pool.submit(_stage_in_process, s, *options)] = s
+                if not running:
+                    break
+                if show is not None:
+                    show(f"running {', '.join(s for s in stages if s in running.values())}")
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    stage = running.pop(future)
+                    try:
+                        results[stage] = future.result()
+                    except BrokenProcessPool:
+                        lost = [stage] + [s for s in running.values()]
+                        raise ResourceError(
+                            f"{', '.join(sorted(set(lost), key=stages.index))}: the worker process running it ended "
+                            "abruptly (killed by a signal, or by the system for want of memory); it wrote nothing, "
+                            "the finished stages keep their artifacts; run again (with --jobs 1 to use one process)"
+                        ) from None
+                    if results[stage].error is not None and not results[stage].failed_verdict:
+                        stop = True
+                while printed < len(stages) and stages[printed] in results:  # in pipeline order
+                    run = results[stages[printed]]
+                    sys.stdout.write(run.stdout)
+                    sys.stderr.write(run.stderr)
+                    printed += 1
+                sys.stdout.flush()
+        except BaseException:  # Ctrl-C, SIGTERM, a dead worker: stop the others before waiting for them
+            _stop_workers(pool)
+            raise
     for s in stages[printed:]:  # after a failure: the stages that did run, still in order
         if s in results:
             sys.stdout.write(results[s].stdout)
             sys.stderr.write(results[s].stderr)
     for s in stages:
         run = results.get(s)
-        if run is not None and run.exit_code == 130 and run.path is None:
-            raise KeyboardInterrupt
+        if run is not None and run.exit_code > 128 and run.path is None:
+            if run.exit_code == 128 + signal.SIGINT:
+                raise KeyboardInterrupt
+            raise Terminated(run.exit_code - 128)
         if run is not None and run.error is not None and not run.failed_verdict:
             raise StageError(run.error, run.exit_code)
     missing = [s for s in stages if s not in results]

@@ -1,0 +1,141 @@
+"""Processes and signals: workers that die with their parent, and SIGTERM handled like Ctrl-C.
+
+``softtrack run --jobs N`` runs stages in worker processes (:mod:`.pipeline`). Two rules keep
+the artifact folder consistent whatever happens to the parent:
+
+- **a worker dies with its parent.** On Linux the kernel delivers SIGKILL to the worker the
+  moment its parent process ends (``prctl(PR_SET_PDEATHSIG)``, set in the worker itself, then a
+  check that the parent did not end before it was set); elsewhere a watchdog thread polls the
+  parent's pid and ends the worker within :data:`WATCHDOG_PERIOD_S`;
+- **an orphan writes nothing.** Every file is written to a temporary name and renamed
+  (:func:`softtrack_cli.artifacts.atomic_target`); the rename first checks
+  :func:`orphaned`, which is exact on every POSIX system: once the parent has ended, the
+  worker's parent pid is no longer the one it was started with.
+
+SIGTERM is handled as SIGINT is: :func:`terminate_like_interrupt` makes it raise
+:class:`~softtrack_cli.errors.Terminated` in the main thread, so the running stage unwinds,
+its temporary files are removed, and the command exits with 143 and a message.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+from typing import Iterator
+
+from .errors import Terminated
+
+#: How often a worker without PR_SET_PDEATHSIG checks that its parent is alive, s.
+WATCHDOG_PERIOD_S: float = 0.2
+
+#: ``prctl`` option that asks for a signal when the parent ends (linux/prctl.h).
+_PR_SET_PDEATHSIG = 1
+
+#: The pid of the process that started this worker (None in the main process).
+_parent_pid: int | None = None
+
+
+def orphaned() -> bool:
+    """True in a worker whose parent process has ended (always False in the main process)."""
+    return _parent_pid is not None and os.getppid() != _parent_pid
+
+
+def _set_parent_death_signal(signum: int) -> bool:
+    """Ask the Linux kernel for ``signum`` when the parent ends; False where unavailable."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_PDEATHSIG, int(signum), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_parent() -> None:
+    """The fallback of PR_SET_PDEATHSIG: end this process once the parent has ended."""
+    import time
+
+    while not orphaned():
+        time.sleep(WATCHDOG_PERIOD_S)
+    os._exit(128 + signal.SIGKILL)
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Make this worker process end when ``parent_pid`` (its parent) ends.
+
+    Call it first in the worker. After it, :func:`orphaned` tells whether the parent ended.
+    """
+    global _parent_pid
+    _parent_pid = int(parent_pid)
+    if not _set_parent_death_signal(signal.SIGKILL):
+        threading.Thread(target=_watch_parent, name="softtrack-parent-watch", daemon=True).start()
+    if orphaned():  # the parent ended before the death signal was armed
+        os._exit(128 + signal.SIGKILL)
+
+
+def _raise_terminated(signum: int, frame) -> None:
+    raise Terminated(signum)
+
+
+@contextlib.contextmanager
+def terminate_like_interrupt() -> Iterator[None]:
+    """While inside, SIGTERM raises :class:`Terminated` in the main thread (from the main
+    thread only; elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+# --------------------------------------------------------------------------------------
+# inside a worker of ``run --jobs N``
+# --------------------------------------------------------------------------------------
+
+#: The signal that asked this worker to stop (0: none yet).
+_stop_signal = 0
+#: True while the worker runs a stage (a stop signal then interrupts it).
+_in_stage = False
+
+
+def _worker_signal(signum: int, frame) -> None:
+    """SIGINT or SIGTERM in a worker: interrupt the running stage once; when idle, remember
+    it so that no stage starts after it."""
+    global _stop_signal
+    first = _stop_signal == 0
+    _stop_signal = _stop_signal or signum
+    if _in_stage and first:
+        raise KeyboardInterrupt
+
+
+def init_worker(parent_pid: int) -> None:
+    """Initializer of a worker process: die with the parent, stop on SIGINT or SIGTERM."""
+    die_with_parent(parent_pid)
+    signal.signal(signal.SIGINT, _worker_signal)
+    signal.signal(signal.SIGTERM, _worker_signal)
+
+
+def stop_signal() -> int:
+    """The signal that asked this worker to stop, or 0."""
+    return _stop_signal
+
+
+@contextlib.contextmanager
+def stage_running() -> Iterator[None]:
+    """Mark the worker as running a stage: a stop signal now raises KeyboardInterrupt."""
+    global _in_stage
+    if _stop_signal:
+        raise KeyboardInterrupt
+    _in_stage = True
+    try:
+        yield
+    finally:
+        _in_stage = False
