@@ -16,7 +16,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
-import yaml
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -43,7 +42,9 @@ LENGTH = _unit("length")
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan=False: every float key must be finite (YAML's .inf, .nan and 1e400 are not
+    # values of any physical quantity, and fail far from their key otherwise)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 # --------------------------------------------------------------------------------------
@@ -228,6 +229,22 @@ class MeshSection(_Section):
 # --------------------------------------------------------------------------------------
 
 
+#: The range of Young's moduli of solids, Pa: from the softest hydrogels (about 10 Pa) to
+#: diamond (1.2 TPa). A value outside is a unit slip (450 for 450 kPa without ``units``) or
+#: a typo, and it fails far from its key (a singular factorisation) otherwise.
+YOUNG_MODULUS_RANGE_PA: tuple[float, float] = (10.0, 1.2e12)
+#: The range of densities of solids, kg/m³: from aerogels (about 1) to osmium (22,590).
+DENSITY_RANGE_KG_M3: tuple[float, float] = (1.0, 2.3e4)
+
+
+def _in_physical_range(value: float, bounds: tuple[float, float], what: str, unit: str) -> float:
+    lo, hi = bounds
+    if not lo <= value <= hi:
+        raise ValueError(f"{what} {value:g} {unit} is outside the range of solids, {lo:g} to {hi:g} {unit} "
+                         "(are the units right? a config in mm states units: {length: mm})")
+    return value
+
+
 class MaterialSection(_Section):
     """Linear elastic material with Rayleigh damping ``D = a_M M + a_K K``.
 
@@ -267,6 +284,16 @@ class MaterialSection(_Section):
         if isinstance(data, dict):
             return {k: v for k, v in data.items() if v is not None}
         return data
+
+    @field_validator("young_modulus")
+    @classmethod
+    def _solid_modulus(cls, v: float) -> float:
+        return _in_physical_range(v, YOUNG_MODULUS_RANGE_PA, "E =", "Pa")
+
+    @field_validator("density")
+    @classmethod
+    def _solid_density(cls, v: float) -> float:
+        return _in_physical_range(v, DENSITY_RANGE_KG_M3, "ρ =", "kg/m³")
 
     @model_validator(mode="after")
     def _one_damping_mode(self) -> "MaterialSection":
@@ -313,6 +340,26 @@ class ActuationSpec(_Section):
         0.0, description="λ_min ≥ 0, N (cables only pull)", json_schema_extra=_unit("force")
     )
     tension_max: float | list[float] = Field(1.0, description="λ_max, N", json_schema_extra=_unit("force"))
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "ActuationSpec":
+        values = {k: getattr(self, k) for k in ("tension_min", "pretension", "tension_max")}
+        lists = {k: len(v) for k, v in values.items() if isinstance(v, list)}
+        if len(set(lists.values())) > 1:
+            raise ValueError(f"the per-cable lists have different lengths: {lists}")
+        m = max(lists.values(), default=1)
+        per = {k: (v if isinstance(v, list) else [v] * m) for k, v in values.items()}
+        for i in range(m):
+            lo, mid, hi = per["tension_min"][i], per["pretension"][i], per["tension_max"][i]
+            cable = f"cable {i + 1}: " if lists else ""
+            if lo < 0:
+                raise ValueError(f"{cable}tension_min {lo:g} N < 0: a cable only pulls")
+            if not lo < hi:
+                raise ValueError(f"{cable}tension_min {lo:g} N must be below tension_max {hi:g} N")
+            if not lo <= mid <= hi:
+                raise ValueError(f"{cable}pretension {mid:g} N must lie in [tension_min, tension_max] = "
+                                 f"[{lo:g}, {hi:g}] N")
+        return self
 
 
 class BringYourOwnSpec(_Section):
@@ -982,6 +1029,18 @@ class PipelineConfig(_Section):
 
     @model_validator(mode="before")
     @classmethod
+    def _states_its_body(cls, data: Any) -> Any:
+        # the default body is the paper's trunk; a config that forgets its mesh would silently
+        # design a controller for that trunk
+        assemble = data.get("assemble") if isinstance(data, dict) else None
+        from_files = isinstance(assemble, dict) and assemble.get("source") == "files"
+        if isinstance(data, dict) and data.get("mesh") is None and not from_files:
+            raise ValueError("no 'mesh' section: a config must state its body (mesh: {source: trunk} for the paper's "
+                             "trunk, box, import or surface; or assemble.source: files)")
+        return data
+
+    @model_validator(mode="before")
+    @classmethod
     def _to_si(cls, data: Any) -> Any:
         if not isinstance(data, dict):
             return data
@@ -1056,19 +1115,13 @@ def load_config(path: Path) -> tuple[PipelineConfig, Path]:
     Raises
     ------
     ConfigError
-        Missing or unreadable file, bad YAML, or a schema violation (with key paths).
+        Missing or unreadable file, a folder, bad YAML, a duplicate key, a document that
+        expands too far (aliases), or a schema violation (with key paths).
     """
+    from .yaml_load import load_yaml_file
+
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: config file not found")
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(f"{path}: not valid YAML{where}: {getattr(exc, 'problem', exc)}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read the config: {exc}") from None
+    raw = load_yaml_file(path)  # duplicate keys and alias bombs refused (yaml_load.py)
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: the config must be a mapping of sections, got {type(raw).__name__}")
     try:

@@ -15,7 +15,10 @@ the reduced order, and so:
   decoupled reference model needs ``r`` a multiple of the tracked outputs (after completion, of
   ``m``), for the order given and for every candidate of ``order: auto``;
 - **targets**: a scenario target or trajectory point farther from rest than the body is long
-  cannot be reached; a sine at or above the Nyquist frequency cannot be sampled.
+  cannot be reached; a sine at or above the Nyquist frequency cannot be sampled;
+- **the sampling period**: ``assemble.h`` far above the time a stress wave takes to cross the
+  body samples no dynamics (:data:`MAX_PERIOD_WAVE_TRANSITS`), and one so small that a bound
+  trajectory takes millions of samples cannot be computed.
 
 Each refusal names the key to change; all of them are reported at once (exit 2).
 """
@@ -125,6 +128,7 @@ def refusals(config: PipelineConfig) -> list[Refusal]:
             if d > L:
                 out.append(Refusal(k, f"a target {d:.4g} m from rest, farther than the body is long ({L:.4g} m): "
                                    "no cable tension reaches it (are the units right?)"))
+    out += _sampling_refusals(config, L)
     nyq = 0.5 / h
     if sim.sinusoid is not None and sim.sinusoid.frequency >= nyq:
         out.append(Refusal("simulate -> sinusoid -> frequency", f"{sim.sinusoid.frequency:g} Hz is not below the "
@@ -133,6 +137,49 @@ def refusals(config: PipelineConfig) -> list[Refusal]:
         if tr.kind == "sine" and tr.frequency >= nyq:
             out.append(Refusal(f"simulate -> trajectories -> [{i}] ({tr.name}) -> frequency",
                                f"{tr.frequency:g} Hz is not below the Nyquist frequency {nyq:g} Hz"))
+    return out
+
+
+#: Largest ``assemble.h`` as a multiple of the time a stress wave takes to cross the body,
+#: L / c with c = √(E/ρ). The slowest mode of a body is its first bending mode, whose period
+#: is about 1.8 (L/r)·L/c for a cantilever of radius of gyration r (the trunk: 28 L/c); even
+#: a rod a hundred times longer than thick has its slowest period below 1000 L/c, so a period
+#: of 10⁴ L/c samples no dynamics at all, and the sampled model is numerically singular.
+MAX_PERIOD_WAVE_TRANSITS: float = 1.0e4
+#: Largest control period, s, whatever the body: a loop sampled less than once a minute is
+#: not a feedback loop (the paper's trunk runs at 25 Hz).
+MAX_PERIOD_S: float = 60.0
+#: Most samples in one bound trajectory (``bound.duration / assemble.h``): each is a solve
+#: with the full model; a million is days of computing.
+MAX_SAMPLES_PER_TRAJECTORY: int = 1_000_000
+
+
+def _sampling_refusals(config: PipelineConfig, body_length_m: float | None) -> list[Refusal]:
+    """``assemble.h`` against the body's time scales: the wave transit time L/c (when the
+    config knows the body's length: a generated body, or ``bound.body_length``), an absolute
+    ceiling, and the number of samples a bound trajectory takes."""
+    out: list[Refusal] = []
+    h = float(config.assemble.h)
+    mat = config.material
+    L = config.bound.body_length if config.bound.body_length is not None else body_length_m
+    if L is not None and config.assemble.source != "files" and mat.total_mass is None:
+        c = float(np.sqrt(mat.young_modulus / mat.density))
+        transit = L / c
+        if h > MAX_PERIOD_WAVE_TRANSITS * transit:
+            out.append(Refusal("assemble -> h", f"h = {h:g} s is {h / transit:.3g} times the time a stress wave takes "
+                               f"to cross the body (L/c = {transit:.3g} s, with L = {L:.3g} m and c = √(E/ρ) = {c:.3g} "
+                               f"m/s); above {MAX_PERIOD_WAVE_TRANSITS:g} L/c = {MAX_PERIOD_WAVE_TRANSITS * transit:.3g} s "
+                               "the sampled model has no dynamics left (its slowest mode is far faster than h)"))
+            return out
+    if h > MAX_PERIOD_S:
+        out.append(Refusal("assemble -> h", f"h = {h:g} s: a control period above {MAX_PERIOD_S:g} s is no feedback "
+                           "loop (the paper's trunk runs at 25 Hz, h = 0.04 s)"))
+        return out
+    n = config.bound.duration / h
+    if n > MAX_SAMPLES_PER_TRAJECTORY:
+        out.append(Refusal("assemble -> h", f"h = {h:g} s makes {n:.3g} samples of each {config.bound.duration:g} s "
+                           f"bound trajectory (at most {MAX_SAMPLES_PER_TRAJECTORY:,}, each a full-model solve); "
+                           "raise h or shorten bound.duration"))
     return out
 
 
