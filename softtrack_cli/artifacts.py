@@ -236,8 +236,9 @@ def remove_stale_temporaries(folder: Path) -> list[Path]:
     return removed
 
 
-def prepare_folder(folder: Path) -> Path:
-    """Create the artifact folder if needed and check that files can be written into it.
+def prepare_folder(folder: Path, *, create: bool = True) -> Path:
+    """Create the artifact folder if needed and check that files can be written into it
+    (with ``create=False``: only that it is not a file and lies under no file).
 
     Raises
     ------
@@ -253,6 +254,8 @@ def prepare_folder(folder: Path) -> Path:
         if parent.exists() and not parent.is_dir():
             where = "is a file" if parent == folder else f"lies under {parent}, which is a file"
             raise OutputFolderError(f"{folder}: the artifact folder {where}; give --out a folder")
+    if not create:
+        return folder
     try:
         folder.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=f".write-probe.{os.getpid()}-", suffix=".tmp", dir=folder)
@@ -319,6 +322,7 @@ def atomic_target(path: Path, suffix: str = ".tmp") -> Iterator[Path]:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}-", suffix=suffix, dir=path.parent)
     except OSError as exc:
         raise os_error(exc, path) from None
+    failure: OSError | None = None
     try:
         _lock(fd)
         os.fchmod(fd, 0o666 & ~_umask())
@@ -327,14 +331,16 @@ def atomic_target(path: Path, suffix: str = ".tmp") -> Iterator[Path]:
             raise ResourceError(f"{path}: not written: the softtrack run that started this worker has ended")
         os.replace(tmp, path)
     except OSError as exc:
-        mapped = os_error(exc, path)
-        if mapped is exc:
-            raise
-        raise mapped from None
+        failure = exc
+        raise
     finally:
         with suppress(OSError):
             os.unlink(tmp)
         os.close(fd)
+        if failure is not None:  # mapped once the temporary file is gone (the free space is then true)
+            mapped = os_error(failure, path)
+            if mapped is not failure:
+                raise mapped from None
 
 
 def write_bytes_atomic(path: Path, data: bytes) -> None:

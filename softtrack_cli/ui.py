@@ -7,8 +7,10 @@ import sys
 import time
 from typing import Callable, Iterator, Sequence
 
+from rich import box
 from rich.console import Console
 from rich.markup import escape
+from rich.cells import cell_len
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -23,6 +25,54 @@ def print_error(message: str) -> None:
     _stderr.print(f"[bold red]error:[/] {escape(first)}", markup=True, highlight=False)
     for line in rest:
         _stderr.print(line, markup=False, highlight=False)
+
+
+def _longest_word(texts: Sequence[str]) -> int:
+    return max((cell_len(word) for text in texts for word in text.split()), default=0)
+
+
+def _wide_table(title: str, columns: Sequence[str], rows: Sequence[Sequence[str]], widths: Sequence[int]) -> Table:
+    table = Table(title=title, title_justify="left", show_edge=False)
+    for col, width in zip(columns, widths):
+        table.add_column(col, justify="right", overflow="fold", min_width=width)
+    for row in rows:
+        table.add_row(*row)
+    return table
+
+
+def _vertical_table(title: str, columns: Sequence[str], rows: Sequence[Sequence[str]]) -> Table:
+    """One ``column  value`` line per cell, rows apart: as narrow as the longest name and value."""
+    table = Table(title=title, title_justify="left", show_header=False, show_edge=False, box=box.SIMPLE)
+    table.add_column(no_wrap=True, style="dim")
+    table.add_column(justify="right", overflow="fold")
+    for i, row in enumerate(rows):
+        if i:
+            table.add_section()
+        for name, value in zip(columns, row):
+            table.add_row(name or f"({columns.index(name) + 1})", value)
+    return table
+
+
+def fit_table(console: Console, title: str, columns: Sequence[str], rows: Sequence[Sequence[object]]) -> Table:
+    """The table of ``rows`` as columns when every column can be as wide as its longest
+    word within ``console.width``, else as a vertical list (no cell is ever cut).
+
+    Parameters
+    ----------
+    console : rich.console.Console
+        Whose width the table must fit.
+    title : str
+    columns : sequence of str
+        Column names.
+    rows : sequence of sequences
+        Cells (printed with ``str``).
+    """
+    cells = [[str(x) for x in row] for row in rows]
+    widths = [_longest_word([name] + [row[j] for row in cells if j < len(row)]) for j, name in enumerate(columns)]
+    # each column: its longest word and one space either side; one rule between columns
+    if sum(w + 2 for w in widths) + len(widths) - 1 <= console.width:
+        return _wide_table(title, columns, cells, widths)
+    return _vertical_table(title, columns, cells)
 
 
 class Reporter:
@@ -54,15 +104,15 @@ class Reporter:
         self._errors.print(f"[yellow]warning:[/] {escape(message)}", markup=True, highlight=False)
 
     def table(self, title: str, columns: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
-        """A small table."""
+        """A small table; never cut: a figure is never shortened.
+
+        Cells wrap at spaces; when the columns cannot all be as wide as their longest word
+        (a number is one word) within the console's width (80 in a CI log), each row is
+        printed as a vertical list of ``column  value`` lines instead (:func:`fit_table`).
+        """
         if self.quiet:
             return
-        table = Table(title=title, title_justify="left", show_edge=False)
-        for col in columns:
-            table.add_column(col, justify="right")
-        for row in rows:
-            table.add_row(*[str(x) for x in row])
-        self.console.print(table)
+        self.console.print(fit_table(self.console, title, columns, rows))
 
     @contextlib.contextmanager
     def status(self, text: str) -> Iterator[Callable[[str], None]]:

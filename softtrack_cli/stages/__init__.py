@@ -166,6 +166,7 @@ def run_stage_for(stage_name: str, config: PipelineConfig, base_dir: Path, out: 
     if stage_name != "mesh":  # the design's refusals, before assemble or anything after it runs
         check(config)
     stage = STAGES[stage_name]
+    prepare_folder(out, create=False)  # a file, or under a file: said before "missing artifact"
     upstream = {name: fresh_artifact(name, config, base_dir, out) for name in stage.upstream(config)}
     sections = provenance_sections(stage, config, base_dir)
     target = artifact_path(out, stage_name)
