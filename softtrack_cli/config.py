@@ -3,9 +3,10 @@
 Every key is SI (m, s, N, kg, Pa, Hz where said), unless the config states its units
 (``units: {length: mm}``, as SoftRobots scenes use): the keys with a dimension, declared
 beside each field (``json_schema_extra={"unit": ...}``), are then converted to SI once,
-before validation (:mod:`.units`). Unknown keys, wrong types and out-of-range values are
-refused with the key path, e.g.
-``[material -> poisson_ratio] must be > -1 and < 0.5 (got 0.6)``.
+before validation (:mod:`.units`). Unknown keys, wrong types, numbers that are not finite
+and out-of-range values are refused with the key path, e.g.
+``[material -> poisson_ratio] must be > -1 and < 0.5 (got 0.6)``. The YAML itself is read
+without duplicate keys or runaway aliases (:mod:`.yaml_load`).
 
 The schema is written with pydantic models (``extra="forbid"``); `docs/config.md` is the
 key-by-key reference (``softtrack config-doc`` prints it from these models).
@@ -28,6 +29,7 @@ from pydantic import (
 from .errors import ConfigError
 from .units import LENGTH_UNITS, MASS_UNITS, POINT_AND_DIRECTION, TIME_UNITS, convert_to_si, is_si
 from .fem.elements import DEFAULT_ELEMENT
+from .mesh.budget import DEFAULT_MAX_NODES
 
 Vec3 = tuple[float, float, float]
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -256,10 +258,13 @@ class MaterialSection(_Section):
     """
 
     young_modulus: PositiveFloat = Field(
-        450e3, description="E, Pa (SoftRobots trunk: 450 kPa; youngModulus=450 in its mm-kg-s units)", json_schema_extra=_unit("pressure")
+        450e3, description="E, Pa (SoftRobots trunk: 450 kPa; youngModulus=450 in its mm-kg-s units), within the "
+        "range of solids, 10 Pa to 1.2 TPa", json_schema_extra=_unit("pressure")
     )
     poisson_ratio: float = Field(0.45, gt=-1.0, lt=0.5, description="ν, in (-1, 0.5)")
-    density: PositiveFloat = Field(1070.0, description="ρ, kg/m³ (silicone)", json_schema_extra=_unit("density"))
+    density: PositiveFloat = Field(
+        1070.0, description="ρ, kg/m³ (silicone), within the range of solids, 1 to 23,000 kg/m³", json_schema_extra=_unit("density")
+    )
     total_mass: float | None = Field(
         None,
         gt=0,
@@ -996,6 +1001,20 @@ class ConvergenceSection(_Section):
 # --------------------------------------------------------------------------------------
 
 
+class LimitsSection(_Section):
+    """How large a model softtrack builds (checked before meshing, from the mesh's own size:
+    mesh/budget.py). Not part of any stage's provenance: raising a limit recomputes nothing."""
+
+    max_nodes: int = Field(
+        DEFAULT_MAX_NODES, ge=1,
+        description="largest finite-element model, nodes (vertices, and mid-edge nodes for P2); the trunk at "
+        "refinement 4.4 has about 1e5",
+    )
+    max_memory_gb: float | None = Field(
+        None, gt=0, description="largest estimated peak memory of a stage, GB; default: this machine's physical memory"
+    )
+
+
 class UnitsSection(_Section):
     """The units the config is written in (a SOFA scene's). Every key with a dimension
     (marked "converts" in this reference) is converted to SI on load; defaults are SI.
@@ -1026,6 +1045,7 @@ class PipelineConfig(_Section):
     simulate: SimulateSection = SimulateSection()
     check: CheckSection = CheckSection()
     convergence: ConvergenceSection = ConvergenceSection()
+    limits: LimitsSection = LimitsSection()
 
     @model_validator(mode="before")
     @classmethod

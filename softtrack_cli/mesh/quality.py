@@ -27,6 +27,14 @@ from ..errors import InputError
 #: tetrahedron) is below this: such an element makes the stiffness matrix numerically
 #: singular long before it is exactly flat, and no mesher produces one on purpose.
 DEGENERATE_NORMALISED_VOLUME: float = 1e-6
+#: A sliver is an element whose smallest dihedral angle is below this, deg: nearly flat across
+#: a pair of opposite edges, it is stiff and ill-conditioned, and it stiffens the model
+#: locally. The trunk generator's elements have 26° and more, the box's 45°, Netgen's
+#: 10–20°; TetGen and failed optimisation passes leave 1–3°.
+SLIVER_DIHEDRAL_DEG: float = 5.0
+#: Bodies outside this extent, m, most likely have the wrong length unit (a mesh in mm read
+#: with scale 1 is a thousand times too long): soft robots measure millimetres to metres.
+PLAUSIBLE_BODY_EXTENT_M: tuple[float, float] = (1e-3, 5.0)
 #: Elements measured per vectorised batch (bounds the temporaries to a few hundred MB).
 _QUALITY_CHUNK: int = 500_000
 
@@ -356,3 +364,33 @@ def check_mesh(
         "max_edge_m": float(q["edge_max"].max()),
     }
     return tets, quality
+
+
+def slivers(nodes: np.ndarray, tets: np.ndarray, threshold_deg: float = SLIVER_DIHEDRAL_DEG) -> tuple[np.ndarray, np.ndarray]:
+    """Elements whose smallest dihedral angle is below ``threshold_deg``.
+
+    Parameters
+    ----------
+    nodes : (N, 3) float, m
+    tets : (E, 4) int
+    threshold_deg : float, deg
+
+    Returns
+    -------
+    index : (S,) int64
+        The slivers, the worst first.
+    min_dihedral_deg : (S,) float, deg
+        Their smallest dihedral angles.
+    """
+    angle = element_quality(nodes, tets)["min_dihedral_deg"]
+    index = np.flatnonzero(angle < threshold_deg)
+    order = np.argsort(angle[index], kind="stable")
+    return index[order].astype(np.int64), angle[index[order]]
+
+
+def implausible_extent(nodes: np.ndarray) -> float | None:
+    """The body's largest extent, m, when it lies outside :data:`PLAUSIBLE_BODY_EXTENT_M`
+    (likely a wrong length unit), else None."""
+    extent = float(np.ptp(np.asarray(nodes, dtype=float), axis=0).max())
+    lo, hi = PLAUSIBLE_BODY_EXTENT_M
+    return extent if not lo <= extent <= hi else None

@@ -56,10 +56,11 @@ def _model(config: PipelineConfig, base_dir: Path, element: str, factor: float) 
     from ..fem.cables import cable_matrix
     from ..fem.convergence import mesh_size, model_figures
     from ..fem.outputs import marker_rows
-    from .mesh_stage import apply_overrides_and_check, generate_body, with_mid_edge_nodes
+    from .mesh_stage import apply_overrides_and_check, check_size, generate_body, size_before_meshing, with_mid_edge_nodes
 
     conv, mat, asm = config.convergence, config.material, config.assemble
     section = scaled_mesh_section(config.mesh, factor)
+    check_size(size_before_meshing(section, element, base_dir), config, section)  # before meshing a level too fine
     start = time.perf_counter()
     raw, file_index = generate_body(section, base_dir)
     body = with_mid_edge_nodes(apply_overrides_and_check(raw, section, file_index), section, file_index)

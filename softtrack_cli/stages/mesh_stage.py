@@ -308,13 +308,101 @@ def body_from_artifact(artifact) -> BodyMesh:
     )
 
 
+def _size_key(section: MeshSection) -> str:
+    """The config key that sets the size of the mesh."""
+    return {"trunk": "mesh -> trunk -> refinement", "box": "mesh -> box -> divisions",
+            "surface": "mesh -> surface -> element_size", "import": "mesh -> import -> path"}[section.source]
+
+
+def size_before_meshing(section: MeshSection, element: str, base_dir: Path):
+    """The model's size from the ``mesh`` section, before meshing: exact vertices for the
+    generators, estimated from the volume for a surface (:mod:`..mesh.budget`); None for an
+    imported mesh (counted once read)."""
+    from ..mesh import budget
+
+    if section.source == "trunk":
+        return budget.model_size(_trunk_params(section).n_nodes, element)
+    if section.source == "box":
+        return budget.model_size(budget.box_vertices(section.box.divisions), element)
+    if section.source == "surface":
+        from ..mesh.surface import load_surface
+
+        s = section.surface
+        surface = load_surface(_resolve(base_dir, s.path), s.scale)
+        return budget.model_size(budget.surface_vertices(surface.volume, s.element_size), element)
+    return None
+
+
+def check_size(size, config: PipelineConfig, section: MeshSection | None = None) -> None:
+    """Refuse a model above ``limits.max_nodes`` or whose estimated memory is above
+    ``limits.max_memory_gb`` (default: the machine's memory), located at the key that sets
+    its size.
+
+    Raises
+    ------
+    ConfigError
+    """
+    from ..mesh import budget
+
+    if size is None:
+        return
+    section = config.mesh if section is None else section
+    limits = config.limits
+    key = _size_key(section)
+    about = "" if size.exact else "about "
+    what = f"{about}{size.nodes:,} finite-element nodes" + (
+        f" ({size.vertices:,} vertices, plus one per edge for P2)" if size.nodes > size.vertices else "")
+    if size.nodes > limits.max_nodes:
+        raise config_error(key, f"this mesh makes {what}, above limits.max_nodes = {limits.max_nodes:,}; coarsen "
+                           "the mesh, or raise limits.max_nodes if this machine can take it (refused before meshing)")
+    ceiling = (limits.max_memory_gb * 1e9 if limits.max_memory_gb is not None else budget.physical_memory_bytes())
+    if ceiling is not None and size.memory_bytes > ceiling:
+        source = "limits.max_memory_gb" if limits.max_memory_gb is not None else "this machine's memory"
+        raise config_error(key, f"this mesh makes {what}, whose stages need about {size.memory_bytes / 1e9:.3g} GB of "
+                           f"memory, more than {source} ({ceiling / 1e9:.3g} GB); coarsen the mesh (or set "
+                           "limits.max_memory_gb; refused before meshing)")
+
+
+def _unit_warning(body: BodyMesh, section: MeshSection, reporter) -> None:
+    """A warning when the body's size suggests a wrong length unit (before anything is
+    attached to it: a cable in m on a body in mm fails to attach, and this says why)."""
+    from ..mesh.quality import PLAUSIBLE_BODY_EXTENT_M, implausible_extent
+
+    extent = implausible_extent(body.nodes)
+    if extent is not None:
+        lo, hi = PLAUSIBLE_BODY_EXTENT_M
+        fix = {"import": "mesh.import.scale (0.001 for a file in mm)", "surface": "mesh.surface.scale (0.001 for a file "
+               "in mm)"}.get(section.source, "the config's lengths (units: {length: mm} for a config in mm)")
+        reporter.warn(f"mesh: the body is {extent:.4g} m across, outside the {lo:g} to {hi:g} m of soft robots: is "
+                      f"the length unit right? check {fix}")
+
+
+def _sliver_warning(body: BodyMesh, reporter) -> None:
+    """A warning about elements flatter than :data:`..mesh.quality.SLIVER_DIHEDRAL_DEG`."""
+    from ..mesh.quality import SLIVER_DIHEDRAL_DEG, slivers
+
+    if body.quality.get("min_dihedral_deg", 90.0) < SLIVER_DIHEDRAL_DEG:
+        index, angle = slivers(body.nodes, body.tets)
+        reporter.warn(f"mesh: {index.size} sliver element(s) with a dihedral angle below {SLIVER_DIHEDRAL_DEG:g}° "
+                      f"(the worst: element {int(index[0])}, {angle[0]:.2g}°): nearly flat, they stiffen the model "
+                      "locally and worsen its conditioning; remesh (another element_size) or repair the mesh")
+
+
 def compute(ctx: StageContext) -> StageOutput:
+    from ..mesh import budget
+
     section = ctx.config.mesh
+    element = ctx.config.assemble.element
+    check_size(size_before_meshing(section, element, ctx.base_dir), ctx.config)
     with ctx.reporter.progress("mesh") as progress:
         progress("generating", 0.1)
         body, file_index = generate_body(section, ctx.base_dir, progress)
         progress("checking", 0.6)
+        edges = budget.count_edges(body.tets) if element == "P2" else None
+        check_size(budget.model_size(len(body.nodes), element, edges=edges), ctx.config)
+        _unit_warning(body, section, ctx.reporter)
         body = apply_overrides_and_check(body, section, file_index)
+        _sliver_warning(body, ctx.reporter)
         attachment = attachment_report(body)
         progress("mid-edge nodes", 0.9)
         body = with_mid_edge_nodes(body, section, file_index)
