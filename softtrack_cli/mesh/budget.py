@@ -95,7 +95,7 @@ def peak_memory_bytes(nodes: int) -> float:
     return MEMORY_BASE_BYTES + MEMORY_PER_NODE_BYTES * n * (n / MEMORY_REFERENCE_NODES) ** (1.0 / 3.0)
 
 
-def model_size(vertices: int, element: str, *, edges: int | None = None) -> ModelSize:
+def model_size(vertices: int, element: str, *, edges: int | None = None, vertices_exact: bool = True) -> ModelSize:
     """The model's nodes and memory from its vertices (and its edges when counted).
 
     Parameters
@@ -104,6 +104,8 @@ def model_size(vertices: int, element: str, *, edges: int | None = None) -> Mode
     element : {"P1", "P2"}
     edges : int, optional
         The mesh's edge count (exact P2 nodes); estimated from ``vertices`` when not given.
+    vertices_exact : bool
+        False when ``vertices`` is itself an estimate (a surface not meshed yet).
     """
     vertices = int(vertices)
     if element == "P2":
@@ -111,7 +113,7 @@ def model_size(vertices: int, element: str, *, edges: int | None = None) -> Mode
     else:
         extra = 0
     nodes = vertices + int(extra)
-    exact = edges is not None or element != "P2"
+    exact = vertices_exact and (edges is not None or element != "P2")
     return ModelSize(vertices=vertices, nodes=nodes, memory_bytes=peak_memory_bytes(nodes), exact=exact)
 
 

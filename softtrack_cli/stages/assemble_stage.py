@@ -305,6 +305,9 @@ def compute(ctx: StageContext) -> StageOutput:
             f"assemble: Rayleigh a_M = {mech.rayleigh_mass:.4g} 1/s, a_K = {mech.rayleigh_stiffness:.4g} s; "
             f"scheme {asm.scheme}, h = {asm.h} s"
         )
+        warning = damping_shortfall(ctx.config.material, modal.frequencies_hz, modal.damping_ratios)
+        if warning:
+            reporter.warn(warning)
         reporter.table(
             "natural frequencies",
             ["mode", "f (Hz)", "ζ", f"ζ under backward Euler, h = {asm.h} s"],
@@ -326,6 +329,41 @@ def compute(ctx: StageContext) -> StageOutput:
             reporter.info(f"assemble: discretisation error not known: {error['why']}")
 
     return StageOutput(payload=payload, summary=summary)
+
+
+#: Relative shortfall of a mode's damping ratio below the asked ζ that is reported: Rayleigh
+#: damping meets ζ exactly at its two modes (or frequencies) and gives less between them; a
+#: tenth less is what a user would notice in a step response.
+DAMPING_SHORTFALL_RTOL: float = 0.1
+
+
+def damping_shortfall(mat: Any, frequencies_hz: np.ndarray, damping_ratios: np.ndarray) -> str | None:
+    """A warning when a mode between the two where the damping ratio is met gets markedly
+    less (:data:`DAMPING_SHORTFALL_RTOL`), with the achieved ratio of the modes between and
+    around; None when the damping is given by coefficients or every mode between gets it."""
+    if mat.uses_coefficients:
+        return None
+    f = np.asarray(frequencies_hz, dtype=float)
+    z = np.asarray(damping_ratios, dtype=float)
+    target = float(mat.damping_ratio)
+    if mat.damping_frequencies is not None:
+        lo, hi = (float(x) for x in mat.damping_frequencies)
+        anchors = f"damping_frequencies {lo:g} and {hi:g} Hz"
+    else:
+        i, j = sorted(int(k) for k in mat.damping_modes)
+        if j > f.size:
+            return None
+        lo, hi = f[i - 1], f[j - 1]
+        anchors = f"damping_modes {i} and {j}"
+    between = np.flatnonzero((f > lo * (1 + 1e-9)) & (f < hi * (1 - 1e-9)))
+    short = [k for k in between if z[k] < (1 - DAMPING_SHORTFALL_RTOL) * target]
+    if not short:
+        return None
+    shown = range(max(0, int(between[0]) - 1), min(f.size, int(between[-1]) + 2))
+    modes = ", ".join(f"mode {k + 1} ({f[k]:.3g} Hz) {100 * z[k]:.2g} %" for k in shown)
+    return (f"assemble: material.damping_ratio {100 * target:.3g} % is met at {anchors}, and Rayleigh damping is less "
+            f"between them: {modes}; to meet it at mode {short[0] + 1} as well, put it among material.damping_modes "
+            "(or give damping_frequencies around the band that matters)")
 
 
 register(

@@ -329,7 +329,7 @@ def size_before_meshing(section: MeshSection, element: str, base_dir: Path):
 
         s = section.surface
         surface = load_surface(_resolve(base_dir, s.path), s.scale)
-        return budget.model_size(budget.surface_vertices(surface.volume, s.element_size), element)
+        return budget.model_size(budget.surface_vertices(surface.volume, s.element_size), element, vertices_exact=False)
     return None
 
 
