@@ -49,6 +49,7 @@ ARTIFACT_FILES: dict[str, str] = {
     "assemble": "model.h5",
     "reduce": "reduced.h5",
     "bound": "bound.h5",
+    "tune": "tune.h5",
     "synth-observer": "observer.h5",
     "synth-controller": "controller.h5",
     "certify": "certificate.h5",

@@ -90,10 +90,43 @@ def register_stages() -> None:
     from .stages import STAGES
 
     for stage, runner in STAGES.items():
-        _register(stage, runner.help)
+        if stage != "tune":
+            _register(stage, runner.help)
 
 
 register_stages()
+
+WorkersOpt = typer.Option(
+    None, "--workers", min=0,
+    help="design search: local Dask worker processes (default: one per core; 0: in this process)")
+SchedulerOpt = typer.Option(
+    None, "--scheduler", metavar="ADDRESS",
+    help="design search: run the candidates on the Dask scheduler at ADDRESS (tcp://host:8786)")
+
+
+def _search_options(workers: Optional[int], scheduler: Optional[str]) -> None:
+    """Pass --workers/--scheduler to the tune stage (also in a process of run --jobs)."""
+    from .tune.cluster import SCHEDULER_VARIABLE, WORKERS_VARIABLE
+
+    if workers is not None:
+        os.environ[WORKERS_VARIABLE] = str(workers)
+    if scheduler is not None:
+        os.environ[SCHEDULER_VARIABLE] = scheduler
+
+
+@app.command("tune")
+def tune_command(
+    config: Path = ConfigArg,
+    out: Optional[Path] = OutOpt,
+    force: bool = ForceOpt,
+    quiet: bool = QuietOpt,
+    verbose: bool = VerboseOpt,
+    workers: Optional[int] = WorkersOpt,
+    scheduler: Optional[str] = SchedulerOpt,
+) -> None:
+    """Automatic design search: the fastest certified observer and controller keys (tune.yaml, Pareto front)."""
+    _search_options(workers, scheduler)
+    _run_stage("tune", config, out, force, quiet, verbose)
 
 
 @app.command("run")
@@ -115,12 +148,15 @@ def run_command(
         None, "--jobs", "-j", min=1,
         help="stages run at once, each in its own process, as soon as their inputs are done "
         "(default: the number of cores; 1: one after the other in this process)"),
+    workers: Optional[int] = WorkersOpt,
+    scheduler: Optional[str] = SchedulerOpt,
 ) -> None:
     """Run the stages in order, skipping those whose artifacts are up to date (by hash)."""
     from .errors import ConfigError
     from .pipeline import check_pipeline, default_jobs, run_pipeline
     from .ui import Reporter
 
+    _search_options(workers, scheduler)
     reporter = Reporter(quiet=quiet, verbose=verbose)
     jobs = default_jobs() if jobs is None else jobs
     if check_dir is None:

@@ -27,6 +27,7 @@ from pydantic import (
 )
 
 from .errors import ConfigError
+from .tune import space as tune_space
 from .units import LENGTH_UNITS, MASS_UNITS, POINT_AND_DIRECTION, TIME_UNITS, convert_to_si, is_si
 
 Vec3 = tuple[float, float, float]
@@ -644,6 +645,59 @@ class CertifySection(_Section):
 
 
 # --------------------------------------------------------------------------------------
+# tune
+# --------------------------------------------------------------------------------------
+
+
+DecayRate = Annotated[float, Field(gt=0, lt=1)]
+
+
+class TuneSection(_Section):
+    """Stage ``tune``: the automatic design search (softtrack_cli/tune/). The coarse grid pairs
+    every observer decay rate with every controller decay rate, the other choices at their
+    defaults; each refinement round halves the decay-rate step around the fastest certified
+    candidate and moves each other choice one notch of its list. ``softtrack run`` uses the
+    search's choice when the config sets none of observer.decay_rate, disturbance_order,
+    gain_bound and controller.decay_rate, gain_bound, effort_penalty, condition_bound,
+    reference_pole_factor."""
+
+    enabled: Literal["auto", "off"] = Field(
+        "auto", description="auto: run searches the design when the config leaves it free (above); off: never"
+    )
+    observer_decay_rates: list[DecayRate] = Field(
+        list(tune_space.OBSERVER_DECAY_RATES), min_length=1, description="α_o of the coarse grid"
+    )
+    controller_decay_rates: list[DecayRate] = Field(
+        list(tune_space.CONTROLLER_DECAY_RATES), min_length=1, description="α_c of the coarse grid"
+    )
+    disturbance_orders: list[Annotated[int, Field(ge=0, le=4)]] = Field(
+        list(tune_space.DISTURBANCE_ORDERS), min_length=1, description="q_d tried around the incumbent"
+    )
+    observer_gain_bounds: list[PositiveFloat] = Field(
+        list(tune_space.OBSERVER_GAIN_BOUNDS), min_length=1, description="observer κ tried around the incumbent"
+    )
+    controller_gain_bounds: list[PositiveFloat] = Field(
+        list(tune_space.CONTROLLER_GAIN_BOUNDS), min_length=1, description="controller κ_c tried around the incumbent"
+    )
+    effort_penalties: list[Annotated[float, Field(ge=0)]] = Field(
+        list(tune_space.EFFORT_PENALTIES), min_length=1, description="ρ_u tried around the incumbent"
+    )
+    condition_bounds: list[Annotated[float, Field(gt=1, le=1e8)]] = Field(
+        list(tune_space.CONDITION_BOUNDS), min_length=1, description="x̄ of X_t tried around the incumbent"
+    )
+    reference_pole_factors: list[PositiveFloat] = Field(
+        list(tune_space.REFERENCE_POLE_FACTORS), min_length=1,
+        description="decoupled law: reference-model pole factors tried around the incumbent"
+    )
+    rounds: int = Field(tune_space.REFINEMENT_ROUNDS, ge=0, le=6, description="refinement rounds after the coarse grid")
+    refined_model: float | None = Field(
+        2.0, gt=1, le=4,
+        description="when certify.other_models is empty: also check every candidate on this config's mesh refined by "
+        "this factor (trunk refinement, box divisions, surface element size; an imported mesh is not refined); null: no",
+    )
+
+
+# --------------------------------------------------------------------------------------
 # simulate
 # --------------------------------------------------------------------------------------
 
@@ -928,6 +982,7 @@ class PipelineConfig(_Section):
     observer: ObserverSection = ObserverSection()
     controller: ControllerSection = ControllerSection()
     certify: CertifySection = CertifySection()
+    tune: TuneSection = TuneSection()
     simulate: SimulateSection = SimulateSection()
     check: CheckSection = CheckSection()
 

@@ -25,7 +25,7 @@ from .artifacts import artifact_path
 from .errors import ConfigError, InputError, SofttrackError
 from .stages import STAGES, StageFailed, run_stage
 
-ORDER = ("mesh", "assemble", "reduce", "bound", "synth-observer", "synth-controller", "simulate", "certify")
+ORDER = ("mesh", "assemble", "reduce", "bound", "tune", "synth-observer", "synth-controller", "simulate", "certify")
 
 
 def stage_range(first: str | None, last: str | None) -> list[str]:
@@ -72,9 +72,12 @@ def run_pipeline(config: Path, *, out_dir: Path | None, force: bool, reporter: A
 
     if isinstance(jobs, bool) or int(jobs) != jobs or jobs < 1:
         raise ConfigError(f"--jobs must be an integer ≥ 1, got {jobs!r}")
+    from .stages.tune_stage import uses_tune
+
     cfg, _ = load_config(Path(config))
     out = out_dir_for(cfg, Path(config), out_dir)
-    stages = stage_range(first, last)
+    # the design search runs only when the config leaves the design to it (stages/tune_stage.py)
+    stages = [s for s in stage_range(first, last) if s != "tune" or uses_tune(cfg)]
     if jobs > 1 and len(stages) > 1:
         written, deferred = _run_parallel(stages, cfg, Path(config), out, force, reporter, int(jobs))
     else:
@@ -338,6 +341,14 @@ def summary(out: Path, reporter: Any) -> None:
     if eta is not None:
         rows.append(["modelling error", f"η = {eta:.4g}, c = {read('bound', 'workspace_level'):.4g} "
                      f"({read('bound', 'plant')} plant)"])
+    tuned = read("tune", "record_json")
+    if tuned is not None:
+        import json
+
+        rec = json.loads(tuned)
+        rows.append(["design search", f"{rec['candidates']} candidates, {rec['certified']} certified; "
+                     + (f"chosen {rec['chosen']['observer']}, {rec['chosen']['controller']}" if rec["found"]
+                        else "none certified")])
     rho_o = read("synth-observer", "spectral_radius_physical")
     if rho_o is not None:
         rows.append(["observer", f"α_o = {read('synth-observer', 'alpha_o'):.3g}, ρ = {rho_o:.4f}"])

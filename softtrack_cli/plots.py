@@ -354,3 +354,45 @@ def plot_manifold(path: Path, levels: Mapping[str, float | None], c: float) -> P
     xmax = max(values + [c]) * 30
     ax.set_xlim(min(values + [c]) / 3, xmax)
     return _save(fig, path)
+
+
+def plot_pareto(path: Path, radius: Sequence[float], speed: Sequence[float], certified: Sequence[bool],
+                on_front: Sequence[bool], chosen: int | None, models: Sequence[str], speed_label: str) -> Path:
+    """The design search (softtrack_cli/tune/): every candidate's speed on the robot's plant
+    against its largest full-order spectral radius over the models; the Pareto front's designs
+    drawn large (filled: certified for the robot), the others small and grey, the chosen
+    design circled. The dashed line ρ = 1 separates the loops that some model of the robot
+    does not hold.
+
+    Parameters
+    ----------
+    radius, speed : (n,) float
+        Per candidate: the largest spectral radius, and push recovery (or settling), s.
+    certified, on_front : (n,) bool
+    chosen : int or None
+        Index of the chosen candidate.
+    models : sequence of str
+    speed_label : str
+    """
+    fig = _new_figure((7, 4.2))
+    ax = fig.subplots()
+    x, y = np.asarray(radius, float), np.asarray(speed, float)
+    cert, front = np.asarray(certified, bool), np.asarray(on_front, bool)
+    ok = np.isfinite(x) & np.isfinite(y)
+    rest = ok & ~front
+    if rest.any():
+        ax.scatter(x[rest], y[rest], s=10, color="0.7", label="other candidates")
+    for flag, label, style in ((True, "front, certified for the robot", dict(color="tab:green")),
+                               (False, "front, not certified", dict(facecolors="none", edgecolors="tab:red"))):
+        sel = ok & front & (cert == flag)
+        if sel.any():
+            ax.scatter(x[sel], y[sel], s=30, label=label, **style)
+    if chosen is not None and ok[chosen]:
+        ax.scatter([x[chosen]], [y[chosen]], s=170, facecolors="none", edgecolors="k", lw=1.5, label="chosen")
+    ax.axvline(1.0, color="k", ls="--", lw=0.8)
+    ax.set_xlabel("largest full-order spectral radius over " + ", ".join(models))
+    ax.set_ylabel(speed_label)
+    _title(ax, "design search: speed against robustness")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    return _save(fig, path)

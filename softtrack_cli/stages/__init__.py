@@ -54,9 +54,10 @@ class StageOutput:
     #: Wall times (s) of the work, recorded in the file but outside its content hash, so
     #: that a rerun on the same inputs gives the same hash.
     timings: dict[str, float] = field(default_factory=dict)
-    #: A verdict that makes the command fail (exit 1) after the artifact is written,
-    #: e.g. "not certified": the artifact records it, and the pipeline must stop.
-    failure: str | None = None
+    #: A verdict that makes the command fail after the artifact is written, e.g. "not
+    #: certified" (a message: exit 1, and ``run`` goes on with the stages that do not need
+    #: it), or an error raised as it is (its own exit code; ``run`` stops there).
+    failure: str | SofttrackError | None = None
 
 
 @dataclass(frozen=True)
@@ -70,7 +71,7 @@ class Stage:
     input_files: Callable[[PipelineConfig, Path], list[Path]]
     compute: Callable[[StageContext], StageOutput]
     #: For an up-to-date artifact: the failure it records, if any (same exit as a fresh run).
-    outcome: Callable[[Artifact], str | None] | None = None
+    outcome: Callable[[Artifact], str | SofttrackError | None] | None = None
 
 
 def file_sha256(path: Path) -> str:
@@ -171,7 +172,7 @@ def run_stage_for(stage_name: str, config: PipelineConfig, base_dir: Path, out: 
                 reporter.info(f"{stage_name}: {target} is up to date (use --force to recompute)")
                 failure = stage.outcome(existing) if stage.outcome is not None else None
                 if failure:
-                    raise StageFailed(failure)
+                    raise failure if isinstance(failure, SofttrackError) else StageFailed(failure)
                 return target
         except ArtifactError:
             pass  # unreadable or foreign: recompute and replace it
@@ -185,7 +186,7 @@ def run_stage_for(stage_name: str, config: PipelineConfig, base_dir: Path, out: 
         output.summary(reporter)
     reporter.info(f"{stage_name}: wrote {target}" + "".join(f", {p}" for p in written))
     if output.failure:
-        raise StageFailed(output.failure)
+        raise output.failure if isinstance(output.failure, SofttrackError) else StageFailed(output.failure)
     return target
 
 
@@ -199,7 +200,8 @@ STAGES: dict[str, Stage] = {}
 
 def _load_stages() -> None:
     from . import (  # noqa: F401  (each registers itself, in pipeline order)
-        mesh_stage, assemble_stage, reduce_stage, bound_stage, synth_stages, certify_stage, simulate_stage,
+        mesh_stage, assemble_stage, reduce_stage, bound_stage, tune_stage, synth_stages, certify_stage,
+        simulate_stage,
     )
 
 

@@ -46,7 +46,9 @@ def compute_observer(ctx: StageContext) -> StageOutput:
     from ..lmi.scaling import design_observer_physical
     from .bound_stage import reduced_from_artifact
 
-    cfg = ctx.config.observer
+    from .tune_stage import effective_section
+
+    cfg = effective_section(ctx.config, "observer", ctx.inputs.get("tune"))
     reduced = reduced_from_artifact(ctx.inputs["reduce"])
     with ctx.reporter.progress("synth-observer") as progress:
         result = design_observer_physical(
@@ -87,6 +89,7 @@ def compute_observer(ctx: StageContext) -> StageOutput:
         reporter.info(
             f"synth-observer: LMI (29), {design.A_o.shape[0]} observer states, q_d = {design.q_d}, "
             f"{design.n_solves} solve(s) with {design.solver} in {design.solve_time_s:.2f} s"
+            + (f"; α_o, q_d, κ from the design search ({ctx.inputs['tune'].path.name})" if "tune" in ctx.inputs else "")
         )
         reporter.table(
             "observer (29)",
@@ -118,7 +121,9 @@ def compute_controller(ctx: StageContext) -> StageOutput:
     from ..lmi.scaling import design_controller_physical
     from .bound_stage import reduced_from_artifact
 
-    cfg = ctx.config.controller
+    from .tune_stage import effective_section
+
+    cfg = effective_section(ctx.config, "controller", ctx.inputs.get("tune"))
     reduced = reduced_from_artifact(ctx.inputs["reduce"])
     q_d = int(ctx.inputs["synth-observer"].read("q_d"))
     with ctx.reporter.progress("synth-controller") as progress:
@@ -187,6 +192,8 @@ def compute_controller(ctx: StageContext) -> StageOutput:
             f"{design.info.get('lmi_rows')} rows, {design.info.get('n_variables')} scalar variables; "
             f"{len(solves)} solve(s) with {design.solver} in {design.solve_time_s:.2f} s"
             + (f" (after {', '.join(fallbacks)})" if fallbacks else "")
+            + (f"; α_c, κ_c, ρ_u, x̄ from the design search ({ctx.inputs['tune'].path.name})" if "tune" in ctx.inputs
+               else "")
         )
         reporter.table(
             "controller (33'), ISS coefficients in output-scaled units",
@@ -219,12 +226,19 @@ def loop_from_artifacts(reduce_art, observer_art, controller_art) -> LoopDesign:
     )
 
 
+def _tuned(config) -> tuple[str, ...]:
+    """``("tune",)`` when the design's free choices come from the search (stages/tune_stage.py)."""
+    from .tune_stage import uses_tune
+
+    return ("tune",) if uses_tune(config) else ()
+
+
 register(
     Stage(
         name="synth-observer",
         help="Unknown-input PI observer by LMI (29), re-verified in float64.",
         sections=lambda config: ("observer",),
-        upstream=lambda config: ("reduce",),
+        upstream=lambda config: ("reduce",) + _tuned(config),
         input_files=lambda config, base: [],
         compute=compute_observer,
     )
@@ -234,7 +248,7 @@ register(
         name="synth-controller",
         help="Tracking controller by LMI (33'), re-verified in float64; writes gains.yaml.",
         sections=lambda config: ("controller",),
-        upstream=lambda config: ("reduce", "synth-observer"),
+        upstream=lambda config: ("reduce", "synth-observer") + _tuned(config),
         input_files=lambda config, base: [],
         compute=compute_controller,
     )
