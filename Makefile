@@ -4,6 +4,8 @@
 #
 #   make                 the default trunk, as far as the pipeline goes
 #   make CONFIG=configs/beam.yaml
+#   make tune            the design search alone (softtrack tune; `make` runs it when the
+#                        config leaves the design free)
 #   make test            the test suite (what CI runs)
 #   make bench           the benchmarks
 
@@ -13,9 +15,11 @@ CONFIG    ?= configs/trunk.yaml
 NAME      := $(basename $(notdir $(CONFIG)))
 OUT       ?= build/$(NAME)
 
-.PHONY: all test test-fast bench clean
+.PHONY: all tune test test-fast bench clean
 
 all: $(OUT)/simulation.h5 $(OUT)/certificate.h5
+
+tune: $(OUT)/tune.h5
 
 # softtrack's own sources: an artifact written by other code is stale (docs/artifacts.md)
 SOURCES   := $(wildcard softtrack_cli/*.py softtrack_cli/*/*.py)
@@ -32,10 +36,18 @@ $(OUT)/reduced.h5: $(OUT)/model.h5 $(CONFIG)
 $(OUT)/bound.h5: $(OUT)/reduced.h5 $(OUT)/model.h5 $(OUT)/mesh.h5 $(CONFIG)
 	$(SOFTTRACK) bound $(CONFIG) --out $(OUT)
 
-$(OUT)/observer.h5: $(OUT)/reduced.h5 $(CONFIG)
+# the design search runs when the config leaves the design free (none of the searched observer
+# and controller keys given): the syntheses then read its choice from tune.h5
+TUNED     := $(shell $(PYTHON) -m softtrack_cli.stages.tune_free $(CONFIG) 2>/dev/null)
+DESIGN    := $(if $(filter yes,$(TUNED)),$(OUT)/tune.h5)
+
+$(OUT)/tune.h5 $(OUT)/tune.yaml &: $(OUT)/bound.h5 $(OUT)/reduced.h5 $(OUT)/model.h5 $(CONFIG)
+	$(SOFTTRACK) tune $(CONFIG) --out $(OUT)
+
+$(OUT)/observer.h5: $(OUT)/reduced.h5 $(DESIGN) $(CONFIG)
 	$(SOFTTRACK) synth-observer $(CONFIG) --out $(OUT)
 
-$(OUT)/controller.h5 $(OUT)/gains.yaml &: $(OUT)/observer.h5 $(OUT)/reduced.h5 $(CONFIG)
+$(OUT)/controller.h5 $(OUT)/gains.yaml &: $(OUT)/observer.h5 $(OUT)/reduced.h5 $(DESIGN) $(CONFIG)
 	$(SOFTTRACK) synth-controller $(CONFIG) --out $(OUT)
 
 # certify exits 1 when the loop is not certified for the robot: the certificate is

@@ -84,7 +84,7 @@ def _space(config: PipelineConfig):
         base_observer=ObserverChoice(0.0, int(o.disturbance_order), float(o.gain_bound)),
         base_controller=ControllerChoice(0.0, float(c.gain_bound), float(c.effort_penalty), float(c.condition_bound),
                                          float(c.reference_pole_factor) if decoupled else None),
-        rounds=int(t.rounds),
+        rounds=int(t.rounds), fastest_on=t.fastest_on,
     )
 
 
@@ -163,18 +163,37 @@ def _other_plants(ctx: StageContext, mech, h: float, basis, marker: str) -> list
     return out
 
 
-def compute(ctx: StageContext) -> StageOutput:
-    from ..lmi.certificate import spectral_radius
+def prepare(ctx: StageContext, progress=None):
+    """The search's :class:`~softtrack_cli.tune.evaluate.Problem` and
+    :class:`~softtrack_cli.tune.space.SearchSpace` from the config and the upstream artifacts
+    (the scenarios shaped once, the robot's and the other models' exact sampled plants).
+
+    Returns
+    -------
+    problem : Problem
+    space : SearchSpace
+    context : dict
+        ``mech``, ``h``, ``scheme``, ``reduced`` (with its bases), ``coverage``.
+
+    Raises
+    ------
+    ConfigError
+        No scenario within the tension limits; a malformed other model.
+    InputError
+        A model without Rayleigh damping (the search runs on the exact modal plant).
+    """
+    from ..lmi.certificate import reference_state_gain
     from ..model.modal_plant import ModalPlant
     from ..simulate.closed_loop import ActuatorLimits, force_directions, point_load
     from ..simulate.scenarios import static_gain
-    from ..tune.cluster import open_runner, requested
     from ..tune.evaluate import Problem
-    from ..tune.explain import explain
-    from ..tune.search import search
     from .assemble_stage import mechanical_from_artifact
     from .bound_stage import reduced_from_artifact
     from .scenario_setup import reference_coverage, shaped_scenarios
+
+    def report(msg: str, frac: float) -> None:
+        if progress is not None:
+            progress(msg, frac)
 
     config = ctx.config
     ocfg, ccfg, sim, cert = config.observer, config.controller, config.simulate, config.certify
@@ -185,63 +204,94 @@ def compute(ctx: StageContext) -> StageOutput:
     bound = ctx.inputs["bound"]
     eta, c = float(bound.read("eta")), float(bound.read("workspace_level"))
     limits = ActuatorLimits.from_mechanical(mech)
+    report("shaping the scenarios", 0.0)
+    ref_design = _reference_design(reduced, ccfg)
+    shaped = shaped_scenarios(config, ctx.base_dir, mech, ref_design, limits, static_gain(mech))
+    covered = [s for s in shaped if s.covered]
+    if not covered:
+        raise config_error("simulate", "the design search needs at least one scenario within the tension limits")
+    coverage = reference_coverage(shaped)
+    follows = ccfg.reference == "model-following"
+    x_star = None
+    if follows:
+        x_star = coverage["x_star_bound"]
+        if cert.s_bar is not None:   # any reference with ‖s*‖ ≤ s̄, as certify covers it
+            x_star = float(cert.s_bar) * reference_state_gain(ref_design)
+    report("the robot's exact sampled plant", 0.3)
+    basis = force_directions([s.scenario.push.force for s in covered if s.scenario.push is not None])
+    try:
+        load = point_load(mech, sim.marker) if basis.shape[1] else None
+    except (InputError, KeyError, ValueError) as exc:
+        raise config_error("simulate -> marker", str(exc)) from None
+    try:
+        robot = ModalPlant.from_mechanical(mech, h, load=load, force_basis=basis if load is not None else None)
+    except InputError as exc:
+        raise InputError(f"tune: {exc}; the design search runs on the exact modal plant") from None
+    report("other models of the robot", 0.5)
+    others = _other_plants(ctx, mech, h, basis, sim.marker)
+    problem = Problem(
+        reduced=reduced, eta=eta, workspace_level=c, limits=limits, robot=robot, others=tuple(others),
+        scenarios=tuple(s.scenario for s in covered),
+        s_stars=tuple(s.s_star for s in covered) if follows else None,
+        shaping=bool(sim.shaping.enabled), s_bar=None if cert.s_bar is None else float(cert.s_bar),
+        x_star_bound=x_star, tracked_names=tuple(mech.tracked_names), marker=sim.marker,
+        observer_options={"gain_weight": ocfg.gain_tie_break, "margin": ocfg.margin,
+                          "dc_gain_rcond_tol": ocfg.dc_gain_rcond_tol, "solver": ocfg.solver},
+        controller_options={"reference": ccfg.reference, "chain": ccfg.chain, "pole_choice": ccfg.pole_choice,
+                            "pole_factor": ccfg.reference_pole_factor, "uncertainty": ccfg.uncertainty,
+                            "weights": dict(ccfg.objective_weights), "structure": ccfg.structure,
+                            "feedforward": ccfg.feedforward, "q_d": 0, "margin": ccfg.margin,
+                            "solver": ccfg.solver},
+        certify_options={"alpha": cert.alpha, "alpha_tol": cert.alpha_tol, "normalisation": cert.normalisation,
+                         "variant": cert.variant, "uncertainty": ccfg.uncertainty, "solver": cert.solver,
+                         "margin": cert.margin, "with_l1": False},
+        loop_options={"anti_windup": sim.anti_windup, "back_calculation_gain": sim.back_calculation_gain},
+    )
+    context = {"mech": mech, "h": h, "scheme": scheme, "reduced": reduced_full, "coverage": coverage,
+               "x_star": x_star}
+    return problem, _space(config), context
+
+
+def problem_for(config_path: Path, out_dir: Path | None = None, reporter=None):
+    """:func:`prepare` for a config file whose upstream artifacts are in ``out_dir`` (fresh):
+    the search's inputs, for a script or a test that runs :func:`~softtrack_cli.tune.search.search`
+    itself."""
+    from ..config import load_config
+    from ..ui import Reporter
+    from . import STAGES, fresh_artifact, out_dir_for
+
+    config, base_dir = load_config(Path(config_path))
+    out = out_dir_for(config, Path(config_path), out_dir)
+    inputs = {name: fresh_artifact(name, config, base_dir, out) for name in STAGES["tune"].upstream(config)}
+    ctx = StageContext(config=config, base_dir=base_dir, out_dir=out,
+                       reporter=reporter or Reporter(quiet=True), inputs=inputs)
+    return prepare(ctx)
+
+
+def compute(ctx: StageContext) -> StageOutput:
+    from ..lmi.certificate import spectral_radius
+    from ..tune.cluster import open_runner, requested
+    from ..tune.explain import explain
+    from ..tune.search import search
+
+    config = ctx.config
     workers, scheduler = requested()
     with ctx.reporter.progress("tune") as progress:
-        progress("shaping the scenarios", 0.01)
-        ref_design = _reference_design(reduced, ccfg)
-        shaped = shaped_scenarios(config, ctx.base_dir, mech, ref_design, limits, static_gain(mech))
-        covered = [s for s in shaped if s.covered]
-        if not covered:
-            raise config_error("simulate", "the design search needs at least one scenario within the tension limits")
-        coverage = reference_coverage(shaped)
-        follows = ccfg.reference == "model-following"
-        x_star = None
-        if follows:
-            x_star = coverage["x_star_bound"]
-            if cert.s_bar is not None:
-                from ..lmi.certificate import reference_state_gain
-
-                x_star = float(cert.s_bar) * reference_state_gain(ref_design)
-        progress("the robot's exact sampled plant", 0.03)
-        basis = force_directions([s.scenario.push.force for s in covered if s.scenario.push is not None])
-        try:
-            load = point_load(mech, sim.marker) if basis.shape[1] else None
-        except (InputError, KeyError, ValueError) as exc:
-            raise config_error("simulate -> marker", str(exc)) from None
-        try:
-            robot = ModalPlant.from_mechanical(mech, h, load=load, force_basis=basis if load is not None else None)
-        except InputError as exc:
-            raise InputError(f"tune: {exc}; the design search runs on the exact modal plant") from None
-        progress("other models of the robot", 0.05)
-        others = _other_plants(ctx, mech, h, basis, sim.marker)
-        problem = Problem(
-            reduced=reduced, eta=eta, workspace_level=c, limits=limits, robot=robot, others=tuple(others),
-            scenarios=tuple(s.scenario for s in covered),
-            s_stars=tuple(s.s_star for s in covered) if follows else None,
-            shaping=bool(sim.shaping.enabled), s_bar=None if cert.s_bar is None else float(cert.s_bar),
-            x_star_bound=x_star, tracked_names=tuple(mech.tracked_names), marker=sim.marker,
-            observer_options={"gain_weight": ocfg.gain_tie_break, "margin": ocfg.margin,
-                              "dc_gain_rcond_tol": ocfg.dc_gain_rcond_tol, "solver": ocfg.solver},
-            controller_options={"reference": ccfg.reference, "chain": ccfg.chain, "pole_choice": ccfg.pole_choice,
-                                "pole_factor": ccfg.reference_pole_factor, "uncertainty": ccfg.uncertainty,
-                                "weights": dict(ccfg.objective_weights), "structure": ccfg.structure,
-                                "feedforward": ccfg.feedforward, "q_d": 0, "margin": ccfg.margin,
-                                "solver": ccfg.solver},
-            certify_options={"alpha": cert.alpha, "alpha_tol": cert.alpha_tol, "normalisation": cert.normalisation,
-                             "variant": cert.variant, "uncertainty": ccfg.uncertainty, "solver": cert.solver,
-                             "margin": cert.margin, "with_l1": False},
-            loop_options={"anti_windup": sim.anti_windup, "back_calculation_gain": sim.back_calculation_gain},
-        )
-        space = _space(config)
+        problem, space, context = prepare(ctx, lambda msg, f: progress(msg, 0.08 * f))
+        mech, h, scheme, reduced_full = context["mech"], context["h"], context["scheme"], context["reduced"]
+        coverage, x_star = context["coverage"], context["x_star"]
+        eta, c, r = problem.eta, problem.workspace_level, reduced_full.r
         with open_runner(workers, scheduler) as runner:
-            ctx.reporter.info(f"tune: candidates run on {runner.description}")
+            runner_text = runner.description
+            ctx.reporter.info(f"tune: candidates run on {runner_text}")
             result = search(problem, space, runner,
                             progress=lambda msg, f: progress(msg, 0.08 + 0.85 * f))
         progress("the chosen design on the backward-Euler design model", 0.95)
-        chosen, design_radius = _confirm(result, mech, h, scheme, reduced_full, cert)
+        chosen, design_radius = _confirm(result, mech, h, scheme, reduced_full, config.certify,
+                                          config.tune.fastest_on)
     reasons = []
     if chosen is None:
-        reasons = explain(result, reduced_radius=spectral_radius(reduced.A), eta=eta, workspace_level=c,
+        reasons = explain(result, reduced_radius=spectral_radius(reduced_full.A), eta=eta, workspace_level=c,
                           x_star_bound=x_star, order=r, cables=mech.m, measured=len(mech.measured_names))
         if design_radius:
             reasons.insert(0, _design_model_reason(design_radius))
@@ -275,16 +325,25 @@ def compute(ctx: StageContext) -> StageOutput:
 
     def summary(reporter) -> None:
         _summary(reporter, record, result)
+        cpu = _cpu(result)
+        reporter.info(f"tune: CPU time of the tasks: LMIs {cpu['lmi_cpu_s']:.1f} s, checks {cpu['checks_cpu_s']:.1f} s "
+                      f"(wall {result.wall_time_s:.1f} s on {runner_text})")
 
     failure = None
     if chosen is None:
         failure = DesignImpossibleError(
             "tune: no candidate is certified for the robot:\n" + "\n".join(f"  - {x.text()}" for x in reasons))
     return StageOutput(payload=payload, summary=summary, side_files=[write_yaml, plot], failure=failure,
-                       timings={"search_s": result.wall_time_s})
+                       timings={"search_s": result.wall_time_s, **_cpu(result)})
 
 
-def _confirm(result, mech, h, scheme, reduced_full, cert):
+def _cpu(result) -> dict[str, float]:
+    """CPU seconds of the search's tasks (the LMIs, the checks), whatever ran beside them."""
+    return {"lmi_cpu_s": float(sum(d.cpu_seconds for d in result.designs.values())),
+            "checks_cpu_s": float(sum(ev.cpu_seconds for ev in result.evaluations))}
+
+
+def _confirm(result, mech, h, scheme, reduced_full, cert, fastest_on):
     """The fastest certified candidate whose loop is also stable on the backward-Euler design
     model (ARPACK, as ``certify``), trying the certified ones in order; and the radii found."""
     from ..lmi.fullorder import full_order_spectral_radius
@@ -294,7 +353,7 @@ def _confirm(result, mech, h, scheme, reduced_full, cert):
 
     radii = {}
     certified = sorted((ev for ev in result.evaluations if ev.certified),
-                       key=lambda ev: fastest_key(ev, result.models))
+                       key=lambda ev: fastest_key(ev, result.models, fastest_on))
     if not certified:
         return None, radii
     plant = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
@@ -337,7 +396,8 @@ def _record(result, chosen, design_radius, reasons, config, coverage, workers, s
 
     models = result.models
     front = []
-    for i in sorted(result.front, key=lambda i: fastest_key(result.evaluations[i], models)):
+    on = config.tune.fastest_on
+    for i in sorted(result.front, key=lambda i: fastest_key(result.evaluations[i], models, on)):
         ev = result.evaluations[i]
         front.append({"observer": ev.observer.keys(), "controller": ev.controller.keys(), **_figures(ev, models)})
     n_cert = sum(ev.certified for ev in result.evaluations)
@@ -346,8 +406,11 @@ def _record(result, chosen, design_radius, reasons, config, coverage, workers, s
         "chosen": None if chosen is None else {"observer": chosen.observer.keys(), "controller": chosen.controller.keys()},
         "chosen_figures": None if chosen is None else {
             **_figures(chosen, models), "design_model_radius": design_radius.get(chosen.key)},
-        "fastest": "among the certified candidates: the smallest push recovery on the robot's plant, then the smallest "
-                   "worst point-to-point settling over the models, then the smallest largest spectral radius",
+        "fastest": {"robot": "among the certified candidates: the smallest push recovery on the robot's plant, then "
+                             "the smallest worst point-to-point settling over the models, then the smallest worst push "
+                             "recovery on the other models, then the smallest largest spectral radius",
+                    "every-model": "among the certified candidates: the smallest push recovery worst over every model, "
+                                   "then the smallest worst settling, then the smallest largest spectral radius"}[on],
         "reasons": [{"condition": x.condition, "nearest": x.nearest, "relax": x.relax} for x in reasons],
         "models": list(models),
         "candidates": len(result.evaluations), "certified": int(n_cert),
@@ -430,19 +493,21 @@ def _summary(reporter, record: dict, result) -> None:
         o, c = f["observer"], f["controller"]
         rows.append([f"{o['decay_rate']:.4g}", str(o["disturbance_order"]), f"{o['gain_bound']:.3g}",
                      f"{c['decay_rate']:.4g}", f"{c['gain_bound']:.3g}", f"{c['effort_penalty']:.3g}",
-                     f"{c['condition_bound']:.0e}", _fmt(f["push"]), _fmt(f["settling"]),
+                     f"{c['condition_bound']:.0e}", _fmt(f["push"]), _fmt(f["push_models"]), _fmt(f["settling"]),
                      _fmt(f["tracking"]), _fmt(100 * f["manifold"]), _fmt(f["radius"], "", 4),
                      "yes" if f["certified"] else "no"])
     more = len(record["front"]) - len(rows)
     reporter.table(f"Pareto front ({len(record['front'])} designs{f', first {len(rows)} shown' if more > 0 else ''}; "
-                   "push, settling: worst over the models, s; RMS: % of the size; M/c: manifold, % of c)",
-                   ["α_o", "q_d", "κ", "α_c", "κ_c", "ρ_u", "x̄", "push", "settle", "RMS", "M/c", "ρ max", "cert"],
+                   "push: recovery on the robot, s; other: the worst on the other models; settle: worst over the "
+                   "models, s; RMS: % of the size; M/c: manifold, % of c)",
+                   ["α_o", "q_d", "κ", "α_c", "κ_c", "ρ_u", "x̄", "push", "other", "settle", "RMS", "M/c", "ρ max",
+                    "cert"],
                    rows)
     if record["found"]:
         ch, fig = record["chosen"], record["chosen_figures"]
         reporter.info(
             f"tune: chosen (the fastest certified): observer {ch['observer']}, controller {ch['controller']}; "
-            f"push {_fmt(fig['push'], ' s')} (robot {_fmt(fig['models']['robot']['push_recovery_s'], ' s')}), "
+            f"push recovered in {_fmt(fig['push'], ' s')} (other models {_fmt(fig['push_models'], ' s')}), "
             f"settling {_fmt(fig['settling'], ' s')}, RMS {_fmt(fig['tracking'], ' %')}, "
             f"manifold {_fmt(100 * fig['manifold'], ' %')} of c, ρ "
             + ", ".join(f"{k} {v:.4f}" for k, v in fig["radii"].items())
@@ -463,3 +528,4 @@ register(
             f"tune: no candidate is certified for the robot; see {artifact.path.with_suffix('.yaml').name}"),
     )
 )
+

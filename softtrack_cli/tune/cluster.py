@@ -158,8 +158,11 @@ def open_runner(workers: int, scheduler: str | None = None) -> Iterator[Any]:
             description = f"the Dask scheduler at {scheduler} ({len(client.scheduler_info().get('workers', {}))} workers)"
         else:
             env = {v: os.environ.get(v) or str(DEFAULT_BLAS_THREADS) for v in BLAS_THREAD_VARIABLES}
+            # on the loopback only; the scheduler's HTTP server on a free port (never a fixed one
+            # that another cluster on this machine may hold)
             cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.CRITICAL, env=env)
+                                   host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                   silence_logs=logging.CRITICAL, env=env)
             client = Client(cluster)
             description = f"a local Dask cluster of {workers} worker process{'es' if workers > 1 else ''}"
         yield DaskRunner(client, description)

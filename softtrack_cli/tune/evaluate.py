@@ -122,6 +122,8 @@ class Designed:
     gains: Any
     error: str | None
     seconds: float
+    #: CPU time of the task's thread, s (what the work costs, whatever else runs on the machine)
+    cpu_seconds: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -173,6 +175,8 @@ class Evaluation:
         Per model (``"robot"`` first).
     seconds : float
         Wall time of this candidate's checks (the LMIs excluded).
+    cpu_seconds : float
+        Their CPU time (this task's thread).
     """
 
     observer: ObserverChoice
@@ -186,6 +190,7 @@ class Evaluation:
     iss_reason: str = ""
     scores: dict = field(default_factory=dict)
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
 
     @property
     def key(self) -> tuple:
@@ -218,19 +223,20 @@ def design_observer_task(problem: Problem, choice: ObserverChoice) -> Designed:
     from ..lmi.scaling import design_observer_physical
     from ..threads import thread_limits
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     with thread_limits():
         try:
             res = design_observer_physical(problem.reduced, q_d=int(choice.disturbance_order),
                                            alpha_o=float(choice.decay_rate), kappa=float(choice.gain_bound),
                                            **problem.observer_options)
         except Exception as exc:   # every failure is the candidate's reason (module docstring)
-            return Designed(choice, None, _reason("observer", exc), time.perf_counter() - t0)
+            return Designed(choice, None, _reason("observer", exc), time.perf_counter() - t0,
+                            time.thread_time() - c0)
     d = res.design
     gains = ObserverGains(A_o=d.A_o, B_o=d.B_o, C_o=res.C_o, K_o=res.K_o, q_d=int(d.q_d),
                           alpha_o=float(d.alpha_o), gamma_o=float(d.gamma_o),
                           spectral_radius=float(res.spectral_radius))
-    return Designed(choice, gains, None, time.perf_counter() - t0)
+    return Designed(choice, gains, None, time.perf_counter() - t0, time.thread_time() - c0)
 
 
 def design_controller_task(problem: Problem, choice: ControllerChoice) -> Designed:
@@ -241,19 +247,20 @@ def design_controller_task(problem: Problem, choice: ControllerChoice) -> Design
     options = dict(problem.controller_options)
     if choice.reference_pole_factor is not None:
         options["pole_factor"] = float(choice.reference_pole_factor)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     with thread_limits():
         try:
             res = design_controller_physical(problem.reduced, alpha_c=float(choice.decay_rate),
                                              kappa_c=float(choice.gain_bound), rho_u=float(choice.effort_penalty),
                                              condition_bound=float(choice.condition_bound), **options)
         except Exception as exc:   # every failure is the candidate's reason (module docstring)
-            return Designed(choice, None, _reason("controller", exc), time.perf_counter() - t0)
+            return Designed(choice, None, _reason("controller", exc), time.perf_counter() - t0,
+                            time.thread_time() - c0)
     ref = res.reference
     gains = ControllerGains(A_s=ref.A_s, B_s=ref.B_s, C_s=ref.C_s, kind=str(ref.kind), L=res.L,
                             L_star=res.L_star, L_i=res.L_i, feedforward=res.feedforward,
                             alpha_c=float(res.design.alpha_c), spectral_radius=float(res.spectral_radius))
-    return Designed(choice, gains, None, time.perf_counter() - t0)
+    return Designed(choice, gains, None, time.perf_counter() - t0, time.thread_time() - c0)
 
 
 def _reason(what: str, exc: BaseException) -> str:
@@ -328,8 +335,12 @@ def evaluate_task(problem: Problem, observer: Designed, controller: Designed) ->
     errors = [d.error for d in (observer, controller) if d.error is not None]
     if errors:
         return replace(base, error="; ".join(errors))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     ev = base
+
+    def took() -> dict:
+        return {"seconds": time.perf_counter() - t0, "cpu_seconds": time.thread_time() - c0}
+
     with thread_limits():
         try:
             design = loop_of(problem.reduced, observer.gains, controller.gains)
@@ -340,7 +351,7 @@ def evaluate_task(problem: Problem, observer: Designed, controller: Designed) ->
                          rho_controller=controller.gains.spectral_radius, radii=radii)
             if not radii["robot"] < 1.0:
                 return replace(ev, iss_reason="not computed: unstable on the robot",
-                               seconds=time.perf_counter() - t0)
+                               **took())
             s_stars = reference_inputs(problem, design)
             scores = {"robot": model_scores(problem, design, problem.robot, s_stars)}
             for name, plant in problem.others:
@@ -350,7 +361,7 @@ def evaluate_task(problem: Problem, observer: Designed, controller: Designed) ->
             unstable = [n for n, r in radii.items() if not r < 1.0]
             if unstable:
                 return replace(ev, iss_reason=f"not computed: unstable on {', '.join(unstable)}",
-                               seconds=time.perf_counter() - t0)
+                               **took())
             s_bar = problem.s_bar
             if s_bar is None:
                 s_bar = max((float(np.max(np.linalg.norm(s, axis=1))) for s in s_stars if s.size), default=0.0)
@@ -359,6 +370,6 @@ def evaluate_task(problem: Problem, observer: Designed, controller: Designed) ->
                               **problem.certify_options)
             ratio = float(iss.radius_sq / problem.workspace_level) if iss.proved else math.inf
             return replace(ev, proved=bool(iss.proved), manifold_ratio=ratio, iss_reason=str(iss.reason or ""),
-                           seconds=time.perf_counter() - t0)
+                           **took())
         except Exception as exc:   # a broken check is the candidate's reason, not the search's end
-            return replace(ev, error=_reason("checks", exc), seconds=time.perf_counter() - t0)
+            return replace(ev, error=_reason("checks", exc), **took())

@@ -2,27 +2,32 @@
 
 Every designed candidate gets the objective vector (all minimised; see :data:`OBJECTIVES`):
 
-1. ``push``: push recovery, the worst over the robot's plant and the other models, s;
-2. ``settling``: point-to-point settling, the worst over the models, s;
-3. ``tracking``: the tip's RMS error to the wanted trajectories (the scenarios without a push),
+1. ``push``: push recovery on the robot's plant (to 2 % of the push's peak deviation), s;
+2. ``push_models``: the same, the worst over the other models of the robot, s;
+3. ``settling``: point-to-point settling, the worst over the robot and the other models, s (on
+   the robot itself the feedforward makes it the shaped move's time for any stable design, so
+   what differs is how the feedback handles what another model does differently);
+4. ``tracking``: the tip's RMS error to the wanted trajectories (the scenarios without a push),
    the worst over scenarios and models, % of each scenario's size;
-4. ``effort``: the largest ``|u|`` on the robot, N;
-5. ``saturation``: the largest fraction of the time a cable sits at a tension limit (robot);
-6. ``manifold``: the manifold (41') over the workspace level c;
-7. ``radius``: the full-order spectral radius, the largest over the robot and the other models.
+5. ``effort``: the largest ``|u|`` on the robot, N;
+6. ``saturation``: the largest fraction of the time a cable sits at a tension limit (robot);
+7. ``manifold``: the manifold (41') over the workspace level c;
+8. ``radius``: the full-order spectral radius, the largest over the robot and the other models.
 
 A model on which the loop is unstable scores ``inf`` in what it would have measured; a figure
 the config has no scenario for scores 0 for everyone (it decides nothing).
 
-Worst over the models, because what the search must find is feedback that is fast on every
-model of the robot: a loop stable on a finer mesh at ρ = 0.994 is certified, but it does not
-recover a push there within the scenario, and it scores ``inf``.
+**The fastest certified design** (what the search writes), among the certified candidates
+(stable on every model, (35) proved, manifold inside c), ``fastest_on``:
 
-**The fastest certified design** (what the search writes): among the certified candidates,
-the smallest worst push recovery; then the smallest worst settling; then the smallest largest
-spectral radius (the most robust of equally fast designs); then the push recovery on the
-robot's plant alone; then the candidate's choices in their natural order (so that the choice
-never depends on evaluation order).
+- ``"robot"`` (the default): the smallest push recovery on the robot's plant; then the smallest
+  worst settling; then the smallest worst push recovery on the other models; then the smallest
+  largest spectral radius;
+- ``"every-model"``: the smallest push recovery worst over all models; then the smallest worst
+  settling; then the smallest largest spectral radius; then the robot's push recovery.
+
+Without a push scenario the settling comes first. The last tie-break is the candidate's choices
+in their natural order, so that the choice never depends on the evaluation order.
 """
 
 from __future__ import annotations
@@ -33,7 +38,9 @@ from typing import Iterable, Sequence
 from .evaluate import Evaluation
 
 #: Names of the objective vector's entries, in order (module docstring).
-OBJECTIVES = ("push", "settling", "tracking", "effort", "saturation", "manifold", "radius")
+OBJECTIVES = ("push", "push_models", "settling", "tracking", "effort", "saturation", "manifold", "radius")
+#: What "fastest" is judged on (module docstring).
+FASTEST_ON = ("robot", "every-model")
 
 
 def _worst(values: Iterable[float | None]) -> float:
@@ -60,10 +67,12 @@ def objectives(ev: Evaluation, models: Sequence[str]) -> tuple[float, ...]:
     push, settle, rms = [], [], []
     for name in models:
         s = ev.scores.get(name)
-        push.append((math.inf if s is None else s.push_recovery) if has_push else None)
+        if name != "robot":
+            push.append((math.inf if s is None else s.push_recovery) if has_push else None)
         settle.append((math.inf if s is None else s.settling) if has_settle else None)
         rms.append((math.inf if s is None else s.rms_percent) if has_rms else None)
     return (
+        float(robot.push_recovery) if has_push else 0.0,
         _worst(push),
         _worst(settle),
         _worst(rms),
@@ -91,18 +100,20 @@ def pareto_front(evaluations: Sequence[Evaluation], models: Sequence[str]) -> li
     return front
 
 
-def fastest_key(ev: Evaluation, models: Sequence[str]) -> tuple:
+def fastest_key(ev: Evaluation, models: Sequence[str], on: str = "robot") -> tuple:
     """The order in which certified candidates are preferred (module docstring)."""
-    obj = objectives(ev, models)
-    scores = ev.scores.get("robot")
-    robot = None if scores is None else scores.push_recovery
-    return (obj[0], obj[1], obj[6], math.inf if robot is None else robot, ev.key)
+    push, push_models, settling, *_, radius = objectives(ev, models)
+    if on == "robot":
+        return (push, settling, push_models, radius, ev.key)
+    if on == "every-model":
+        return (max(push, push_models), settling, radius, push, ev.key)
+    raise ValueError(f"fastest_on must be one of {FASTEST_ON}, got {on!r}")
 
 
-def choose(evaluations: Sequence[Evaluation], models: Sequence[str]) -> Evaluation | None:
+def choose(evaluations: Sequence[Evaluation], models: Sequence[str], on: str = "robot") -> Evaluation | None:
     """The fastest certified candidate, or None when none is certified."""
     certified = [ev for ev in evaluations if ev.certified]
-    return min(certified, key=lambda ev: fastest_key(ev, models)) if certified else None
+    return min(certified, key=lambda ev: fastest_key(ev, models, on)) if certified else None
 
 
 def shortfall(ev: Evaluation) -> float:
@@ -116,13 +127,13 @@ def shortfall(ev: Evaluation) -> float:
     return max(0.0, *gaps)
 
 
-def incumbent(evaluations: Sequence[Evaluation], models: Sequence[str]) -> Evaluation | None:
+def incumbent(evaluations: Sequence[Evaluation], models: Sequence[str], on: str = "robot") -> Evaluation | None:
     """Where the refinement looks next: the fastest certified candidate, else the one nearest
     to certification (:func:`shortfall`, then the faster)."""
-    best = choose(evaluations, models)
+    best = choose(evaluations, models, on)
     if best is not None:
         return best
     designed = [ev for ev in evaluations if ev.error is None and ev.radii]
     if not designed:
         return None
-    return min(designed, key=lambda ev: (shortfall(ev), fastest_key(ev, models)))
+    return min(designed, key=lambda ev: (shortfall(ev), fastest_key(ev, models, on)))

@@ -103,7 +103,7 @@ def search(problem: Problem, space: SearchSpace, runner: Any, *,
     rounds.append({"round": 0, "incumbent": None, "observers": n_o, "controllers": n_c, "candidates": n})
     for k in range(1, space.rounds + 1):
         ordered = [results[p] for p in sorted(results)]
-        best = incumbent(ordered, models)
+        best = incumbent(ordered, models, space.fastest_on)
         if best is None:
             break
         report(f"design search: refinement {k} around {best.observer.label()}; {best.controller.label()}",
@@ -122,7 +122,7 @@ def search(problem: Problem, space: SearchSpace, runner: Any, *,
         designs={key: value for key, value in zip(keys, outcomes)},
         models=models,
         front=tuple(pareto_front(evaluations, models)),
-        chosen=choose(evaluations, models),
+        chosen=choose(evaluations, models, space.fastest_on),
         rounds=tuple(rounds),
         wall_time_s=time.perf_counter() - t0,
     )

@@ -126,6 +126,8 @@ class SearchSpace:
         The secondary choices of the coarse grid.
     rounds : int
         Refinement rounds.
+    fastest_on : {"robot", "every-model"}
+        What the incumbent and the answer are fastest on (softtrack_cli/tune/pareto.py).
     """
 
     observer_decay_rates: tuple[float, ...]
@@ -139,6 +141,7 @@ class SearchSpace:
     base_observer: ObserverChoice
     base_controller: ControllerChoice
     rounds: int = REFINEMENT_ROUNDS
+    fastest_on: str = "robot"
 
     def coarse(self) -> tuple[list[ObserverChoice], list[ControllerChoice]]:
         """The coarse grid's observers and controllers (every pair is a candidate)."""
