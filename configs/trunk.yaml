@@ -37,3 +37,9 @@ assemble:
     pretension: 0.1          # N
     tension_min: 0.0         # N
     tension_max: 1.5         # N
+
+certify:
+  # the design must also hold on the same trunk meshed twice as finely (P1 elements converge
+  # from the stiff side: the finer mesh is the more accurate robot)
+  other_models:
+    - {name: refined, overrides: {mesh: {trunk: {refinement: 2.0}}}}

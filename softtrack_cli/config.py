@@ -690,6 +690,10 @@ class TuneSection(_Section):
         description="decoupled law: reference-model pole factors tried around the incumbent"
     )
     rounds: int = Field(tune_space.REFINEMENT_ROUNDS, ge=0, le=6, description="refinement rounds after the coarse grid")
+    incumbents: int = Field(
+        tune_space.INCUMBENTS, ge=1, le=8,
+        description="places refined per round: the fastest certified candidates, a coarse step apart",
+    )
     fastest_on: Literal["robot", "every-model"] = Field(
         "robot", description="the chosen design is the certified one with the fastest push recovery on the robot's "
         "plant (then settling, worst over the models), or worst over every model (softtrack_cli/tune/pareto.py)",

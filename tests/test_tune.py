@@ -10,7 +10,8 @@ import pytest
 
 from softtrack_cli.tune.evaluate import Evaluation, ModelScores
 from softtrack_cli.tune.explain import explain
-from softtrack_cli.tune.pareto import OBJECTIVES, choose, dominates, incumbent, objectives, pareto_front
+from softtrack_cli.tune.pareto import (OBJECTIVES, choose, dominates, incumbent, incumbents, objectives,
+                                      pareto_front)
 from softtrack_cli.tune.search import SearchResult
 from softtrack_cli.tune.space import (ControllerChoice, ObserverChoice, SearchSpace, design_is_free)
 
@@ -130,6 +131,20 @@ def test_fastest_on_every_model_judges_the_worst_push():
     assert worst(chosen) == min(worst(ev) for ev in evs)
     with pytest.raises(ValueError, match="fastest_on"):
         choose(evs, MODELS, "fastest")
+
+
+def test_the_second_incumbent_lies_a_coarse_step_away_from_the_first():
+    rng = random.Random(5)
+    evs = [evaluation(i, rng, certified=True) for i in range(40)]
+    first, second = incumbents(evs, MODELS, count=2, spacing=(0.15, 0.25))
+    assert first is choose(evs, MODELS)
+    assert (abs(first.observer.decay_rate - second.observer.decay_rate) >= 0.15
+            or abs(first.controller.decay_rate - second.controller.decay_rate) >= 0.25)
+    far = [ev for ev in evs if ev is not first and (abs(ev.observer.decay_rate - first.observer.decay_rate) >= 0.15
+           or abs(ev.controller.decay_rate - first.controller.decay_rate) >= 0.25)]
+    assert second is min(far, key=lambda ev: objectives(ev, MODELS)[0:1] + (objectives(ev, MODELS)[2],
+                                                                               objectives(ev, MODELS)[1],
+                                                                               objectives(ev, MODELS)[7], ev.key))
 
 
 def test_without_a_certified_candidate_the_incumbent_is_the_nearest():

@@ -84,7 +84,7 @@ def _space(config: PipelineConfig):
         base_observer=ObserverChoice(0.0, int(o.disturbance_order), float(o.gain_bound)),
         base_controller=ControllerChoice(0.0, float(c.gain_bound), float(c.effort_penalty), float(c.condition_bound),
                                          float(c.reference_pole_factor) if decoupled else None),
-        rounds=int(t.rounds), fastest_on=t.fastest_on,
+        rounds=int(t.rounds), fastest_on=t.fastest_on, incumbents=int(t.incumbents),
     )
 
 

@@ -137,3 +137,24 @@ def incumbent(evaluations: Sequence[Evaluation], models: Sequence[str], on: str 
     if not designed:
         return None
     return min(designed, key=lambda ev: (shortfall(ev), fastest_key(ev, models, on)))
+
+
+def incumbents(evaluations: Sequence[Evaluation], models: Sequence[str], on: str = "robot", *, count: int = 1,
+               spacing: tuple[float, float] = (0.0, 0.0)) -> list[Evaluation]:
+    """Up to ``count`` places for the refinement: the fastest certified candidates, each at
+    least one coarse ``spacing`` (in α_o or in α_c) from those already taken, so that a second
+    region of the space is refined too; without a certified candidate the nearest one
+    (:func:`incumbent`)."""
+    certified = sorted((ev for ev in evaluations if ev.certified), key=lambda ev: fastest_key(ev, models, on))
+    if not certified:
+        best = incumbent(evaluations, models, on)
+        return [] if best is None else [best]
+    taken: list[Evaluation] = []
+    for ev in certified:
+        far = all(abs(ev.observer.decay_rate - t.observer.decay_rate) >= spacing[0] - 1e-12
+                  or abs(ev.controller.decay_rate - t.controller.decay_rate) >= spacing[1] - 1e-12 for t in taken)
+        if far:
+            taken.append(ev)
+        if len(taken) == count:
+            break
+    return taken

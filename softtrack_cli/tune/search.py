@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from .evaluate import Designed, Evaluation, Problem, design_controller_task, design_observer_task, evaluate_task
-from .pareto import choose, incumbent, pareto_front
+from .pareto import choose, incumbents, pareto_front
 from .space import ControllerChoice, ObserverChoice, SearchSpace
 
 
@@ -36,7 +36,7 @@ class SearchResult:
     chosen : Evaluation or None
         The fastest certified candidate.
     rounds : tuple of dict
-        Per round: ``round``, the ``incumbent`` it refined (labels), new ``observers``,
+        Per round: ``round``, the ``incumbents`` it refined (labels), new ``observers``,
         ``controllers`` and ``candidates``.
     wall_time_s : float
     """
@@ -100,18 +100,23 @@ def search(problem: Problem, space: SearchSpace, runner: Any, *,
     report("design search: coarse grid", 0.0)
     obs, ctl = space.coarse()
     n_o, n_c, n = run(obs, ctl, [(o, c) for o in obs for c in ctl])
-    rounds.append({"round": 0, "incumbent": None, "observers": n_o, "controllers": n_c, "candidates": n})
+    rounds.append({"round": 0, "incumbents": [], "observers": n_o, "controllers": n_c, "candidates": n})
+    spacing = (space.step(space.observer_decay_rates, 0), space.step(space.controller_decay_rates, 0))
     for k in range(1, space.rounds + 1):
         ordered = [results[p] for p in sorted(results)]
-        best = incumbent(ordered, models, space.fastest_on)
-        if best is None:
+        bests = incumbents(ordered, models, space.fastest_on, count=space.incumbents, spacing=spacing)
+        if not bests:
             break
-        report(f"design search: refinement {k} around {best.observer.label()}; {best.controller.label()}",
-               k / total_rounds)
-        o, c, pairs = space.neighbours(best.observer, best.controller, k)
-        n_o, n_c, n = run(o, c, pairs)
-        rounds.append({"round": k, "incumbent": f"{best.observer.label()}; {best.controller.label()}",
-                       "observers": n_o, "controllers": n_c, "candidates": n})
+        labels = [f"{b.observer.label()}; {b.controller.label()}" for b in bests]
+        report(f"design search: refinement {k} around {' and '.join(labels)}", k / total_rounds)
+        observers, controllers, pairs = [], [], []
+        for best in bests:
+            o, c, p = space.neighbours(best.observer, best.controller, k)
+            observers += o
+            controllers += c
+            pairs += p
+        n_o, n_c, n = run(sorted(set(observers)), sorted(set(controllers)), list(dict.fromkeys(pairs)))
+        rounds.append({"round": k, "incumbents": labels, "observers": n_o, "controllers": n_c, "candidates": n})
     keys = sorted(k for k in designs if isinstance(k, ObserverChoice)) + sorted(
         k for k in designs if isinstance(k, ControllerChoice))
     outcomes = runner.gather([designs[key] for key in keys])

@@ -12,10 +12,11 @@ The walk:
 1. **Coarse grid**: every ``α_o`` of :data:`OBSERVER_DECAY_RATES` with every ``α_c`` of
    :data:`CONTROLLER_DECAY_RATES`, the other choices at their base values (the config's, that
    is the defaults when the design is free).
-2. **Refinement** (successive halving, ``rounds`` times): around the incumbent (the fastest
-   certified candidate, or the one nearest to certification), the decay rates one half-step
-   either side (the step halves every round), and each secondary choice moved one notch of its
-   list (:data:`OBSERVER_GAIN_BOUNDS`, :data:`DISTURBANCE_ORDERS`, ...), one at a time.
+2. **Refinement** (successive halving, ``rounds`` times): around each incumbent (the
+   :data:`INCUMBENTS` fastest certified candidates a coarse step apart, or the one nearest to
+   certification), the decay rates one half-step either side (the step halves every round), and
+   each secondary choice moved one notch of its list (:data:`OBSERVER_GAIN_BOUNDS`,
+   :data:`DISTURBANCE_ORDERS`, ...), one at a time.
 
 The order is not searched: it changes the design model, and every order needs its own ``bound``
 (η and c from 64 full-order trajectories, 8–10 s on the trunk), more than the whole search of
@@ -54,6 +55,10 @@ REFERENCE_POLE_FACTORS = (1.5, 3.0, 6.0)
 #: Refinement rounds after the coarse grid: each halves the decay-rate step, so two rounds
 #: place the decay rates to a quarter of the coarse spacing (0.0375).
 REFINEMENT_ROUNDS = 2
+#: Places refined per round: the fastest certified candidate and the fastest one at least a
+#: coarse step away from it. On the trunk the fastest of the coarse grid sat at α_o = 0.75 while
+#: refining around α_o = 0.15 found loops as fast on the robot: one place can miss a region.
+INCUMBENTS = 2
 #: Decay rates stay inside (DECAY_RATE_FLOOR, DECAY_RATE_CEILING) during refinement: α → 0
 #: is a loop on the unit circle, α → 1 a deadbeat one that no gain bound allows.
 DECAY_RATE_FLOOR = 0.01
@@ -128,6 +133,8 @@ class SearchSpace:
         Refinement rounds.
     fastest_on : {"robot", "every-model"}
         What the incumbent and the answer are fastest on (softtrack_cli/tune/pareto.py).
+    incumbents : int
+        Places refined per round (:data:`INCUMBENTS`).
     """
 
     observer_decay_rates: tuple[float, ...]
@@ -142,6 +149,7 @@ class SearchSpace:
     base_controller: ControllerChoice
     rounds: int = REFINEMENT_ROUNDS
     fastest_on: str = "robot"
+    incumbents: int = INCUMBENTS
 
     def coarse(self) -> tuple[list[ObserverChoice], list[ControllerChoice]]:
         """The coarse grid's observers and controllers (every pair is a candidate)."""
