@@ -46,3 +46,9 @@ reduce:
 
 bound:
   plant: design              # η on the backward-Euler model, as the paper measured it
+
+# the paper's (and its authors' toolbox's) decay rates: the design is given, not searched
+observer:
+  decay_rate: 0.15
+controller:
+  decay_rate: 0.05

@@ -94,6 +94,8 @@ def test_rerun_is_deterministic(committed, second_run):
     _, first, _ = committed
     _, second = second_run
     for stage, name in ARTIFACT_FILES.items():
+        if stage == "tune":            # the config gives its design keys: no search
+            continue
         a, b = open_artifact(first / name, stage), open_artifact(second / name, stage)
         assert a.content_hash == b.content_hash, stage
     g1, g2 = (json.loads((d / "gains.yaml").read_text()) for d in (first, second))

@@ -166,6 +166,11 @@ def _trunk8_config(tmp_path: Path, **sections) -> Path:
     data["mesh"]["trunk"]["n_cables"] = 8
     data["assemble"]["measured"] = ["tip.x", "tip.y", "tip.z"] + [f"cable{i}" for i in range(1, 9)]
     data["assemble"]["tracked"] = ["tip.x", "tip.y", "tip.z"]
+    # the default design keys, on the robot alone (the bundled trunk's searched keys and its
+    # refined model are for the four-cable trunk)
+    for key in ("observer", "controller", "certify"):
+        data.pop(key, None)
+    data["tune"] = {"enabled": "off"}
     data.update(sections)
     config = tmp_path / "trunk8.yaml"
     config.write_text(yaml.safe_dump(data, sort_keys=False))

@@ -246,9 +246,12 @@ def test_parallel_run_gives_the_sequential_artifacts_and_messages_in_order(reduc
         main(["run", str(config), "--out", str(work), "--jobs", "2"])
     assert info.value.code == 0
     stdout = capsys.readouterr().out
-    for stage, name in ARTIFACT_FILES.items():
+    ran = [stage for stage in ORDER if stage != "tune"]    # the beam gives its design keys: no search
+    assert not (work / ARTIFACT_FILES["tune"]).exists()
+    for stage in ran:
+        name = ARTIFACT_FILES[stage]
         assert open_artifact(work / name, stage).content_hash == open_artifact(out / name, stage).content_hash, stage
-    wrote = [stdout.index(f"{stage}: wrote ") for stage in ORDER]
+    wrote = [stdout.index(f"{stage}: wrote ") for stage in ran]
     assert wrote == sorted(wrote)
     assert stdout.index("synth-observer: wrote") > stdout.index("bound: wrote")  # its messages follow bound's
 

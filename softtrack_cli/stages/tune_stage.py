@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..config import PipelineConfig
-from ..errors import ConfigError, DesignImpossibleError, InputError
+from ..errors import DesignImpossibleError, InputError
 from . import Stage, StageContext, StageOutput, config_error, register
 
 #: Rows of the Pareto front printed by the stage (tune.yaml and tune.h5 keep them all).
@@ -295,7 +295,7 @@ def compute(ctx: StageContext) -> StageOutput:
                           x_star_bound=x_star, order=r, cables=mech.m, measured=len(mech.measured_names))
         if design_radius:
             reasons.insert(0, _design_model_reason(design_radius))
-    record = _record(result, chosen, design_radius, reasons, config, coverage, workers, scheduler)
+    record = _record(result, chosen, design_radius, reasons, config, coverage)
     payload = _payload(result, chosen, record)
 
     def write_yaml() -> Path:
@@ -327,7 +327,7 @@ def compute(ctx: StageContext) -> StageOutput:
         _summary(reporter, record, result)
         cpu = _cpu(result)
         reporter.info(f"tune: CPU time of the tasks: LMIs {cpu['lmi_cpu_s']:.1f} s, checks {cpu['checks_cpu_s']:.1f} s "
-                      f"(wall {result.wall_time_s:.1f} s on {runner_text})")
+                      f"(wall {result.wall_time_s:.1f} s; {runner_text})")
 
     failure = None
     if chosen is None:
@@ -391,7 +391,9 @@ def _figures(ev, models) -> dict:
     return out
 
 
-def _record(result, chosen, design_radius, reasons, config, coverage, workers, scheduler) -> dict:
+def _record(result, chosen, design_radius, reasons, config, coverage) -> dict:
+    """``tune.yaml``'s content (docs/artifacts.md): the choice, its figures, the front, the reasons.
+    Nothing in it depends on where the candidates ran."""
     from ..tune.pareto import fastest_key
 
     models = result.models
@@ -507,7 +509,8 @@ def _summary(reporter, record: dict, result) -> None:
         ch, fig = record["chosen"], record["chosen_figures"]
         reporter.info(
             f"tune: chosen (the fastest certified): observer {ch['observer']}, controller {ch['controller']}; "
-            f"push recovered in {_fmt(fig['push'], ' s')} (other models {_fmt(fig['push_models'], ' s')}), "
+            f"push recovered in {_fmt(fig['push'], ' s')}"
+            + (f" (other models {_fmt(fig['push_models'], ' s')})" if len(record["models"]) > 1 else "") + ", "
             f"settling {_fmt(fig['settling'], ' s')}, RMS {_fmt(fig['tracking'], ' %')}, "
             f"manifold {_fmt(100 * fig['manifold'], ' %')} of c, ρ "
             + ", ".join(f"{k} {v:.4f}" for k, v in fig["radii"].items())
