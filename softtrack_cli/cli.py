@@ -85,17 +85,6 @@ def _register(stage: str, help_text: str) -> Callable:
     return command
 
 
-def register_stages() -> None:
-    """Register one command per implemented stage."""
-    from .stages import STAGES
-
-    for stage, runner in STAGES.items():
-        if stage != "tune":
-            _register(stage, runner.help)
-
-
-register_stages()
-
 WorkersOpt = typer.Option(
     None, "--workers", min=0,
     help="design search: local Dask worker processes (default: one per core; 0: in this process)")
@@ -114,7 +103,6 @@ def _search_options(workers: Optional[int], scheduler: Optional[str]) -> None:
         os.environ[SCHEDULER_VARIABLE] = scheduler
 
 
-@app.command("tune")
 def tune_command(
     config: Path = ConfigArg,
     out: Optional[Path] = OutOpt,
@@ -127,6 +115,21 @@ def tune_command(
     """Automatic design search: the fastest certified observer and controller keys (tune.yaml, Pareto front)."""
     _search_options(workers, scheduler)
     _run_stage("tune", config, out, force, quiet, verbose)
+
+
+def register_stages() -> None:
+    """Register one command per implemented stage, in pipeline order (``tune`` has its own
+    options: where the candidates run)."""
+    from .stages import STAGES
+
+    for stage, runner in STAGES.items():
+        if stage == "tune":
+            app.command("tune", help=runner.help)(tune_command)
+        else:
+            _register(stage, runner.help)
+
+
+register_stages()
 
 
 @app.command("run")
