@@ -4,8 +4,8 @@ Run: ``python bench/bench_tune.py [ROBOT ...] [--workers 0 2] [--out DIR]`` (rob
 finger; default all three).
 
 For each robot the bundled config is copied with its ``observer`` and ``controller`` sections
-removed (the design left free; the trunk keeps its ``certify.other_models``, the refined mesh; the
-others get the search's default refined model where their mesh can be refined), built as far as
+removed (the design left free; the search checks every candidate on its default other model too,
+the mesh refined twice, where the mesh can be refined: the trunk and the beam), built as far as
 ``bound`` once, then ``softtrack tune --force --workers W`` runs in a fresh process for each W
 (0: every candidate in that process; 2: two local Dask workers). Printed per run: the wall time,
 the tasks' CPU time, the candidates and how many are certified, and the chosen design's figures

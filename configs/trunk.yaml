@@ -39,19 +39,15 @@ assemble:
     tension_max: 1.5         # N
 
 # the design, as the search chose it with no design keys (softtrack tune; README, "The design
-# search"): remove these two sections and `softtrack run` searches them again
+# search"), checking every candidate on this trunk meshed twice as finely too (tune.refined_model;
+# P1 elements converge from the stiff side, so the finer mesh is the more accurate robot): remove
+# these two sections and `softtrack run` searches them again
 observer:
   decay_rate: 0.75
   disturbance_order: 0
   gain_bound: 10.0
 controller:
-  decay_rate: 0.525
-  gain_bound: 100.0
+  decay_rate: 0.45
+  gain_bound: 30.0
   effort_penalty: 0.0
   condition_bound: 10000.0
-
-certify:
-  # the design must also hold on the same trunk meshed twice as finely (P1 elements converge
-  # from the stiff side: the finer mesh is the more accurate robot)
-  other_models:
-    - {name: refined, overrides: {mesh: {trunk: {refinement: 2.0}}}}
