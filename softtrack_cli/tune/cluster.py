@@ -155,7 +155,8 @@ def open_runner(workers: int, scheduler: str | None = None) -> Iterator[Any]:
                 client = Client(scheduler, timeout="20s")
             except (OSError, TimeoutError) as exc:
                 raise ConfigError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
-            description = f"the Dask scheduler at {scheduler} ({len(client.scheduler_info().get('workers', {}))} workers)"
+            n = len(client.scheduler_info().get("workers", {}))
+            description = f"the Dask scheduler at {scheduler} ({n} worker{'' if n == 1 else 's'})"
         else:
             env = {v: os.environ.get(v) or str(DEFAULT_BLAS_THREADS) for v in BLAS_THREAD_VARIABLES}
             # on the loopback only; the scheduler's HTTP server on a free port (never a fixed one
