@@ -692,7 +692,8 @@ class TuneSection(_Section):
     rounds: int = Field(tune_space.REFINEMENT_ROUNDS, ge=0, le=6, description="refinement rounds after the coarse grid")
     incumbents: int = Field(
         tune_space.INCUMBENTS, ge=1, le=8,
-        description="places refined per round: the fastest certified candidates, a coarse step apart",
+        description="places refined per round: the fastest certified candidate on the robot, the fastest on every "
+        "model, then the next fastest",
     )
     fastest_on: Literal["robot", "every-model"] = Field(
         "robot", description="the chosen design is the certified one with the fastest push recovery on the robot's "

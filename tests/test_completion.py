@@ -191,12 +191,9 @@ def test_eight_cable_trunk_tracking_the_tip_alone_is_certified_with_the_plant_re
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "with the default design keys the decoupled reference model needs r to be a multiple of p_t = 8, and "
-    "reduce's automatic order is 20 (synth-controller exits 3); forced r = 16 misses the 14 Hz pair "
-    "(η = 0.39, manifold 210 % of c, not certified); r = 24 gives an unstable reduced model (IRKA and BT)"
-))
 def test_eight_cable_trunk_tracking_the_tip_alone_is_certified_with_the_defaults(tmp_path, capsys):
+    """The same with the default design keys (the model-following law; the decoupled reference
+    this test once failed with needs r a multiple of p_t = 8)."""
     config = _trunk8_config(tmp_path)
     code, stdout, err = run_cli(capsys, "run", str(config), "--out", str(tmp_path / "out"))
     assert code == 0, err + stdout

@@ -133,18 +133,14 @@ def test_fastest_on_every_model_judges_the_worst_push():
         choose(evs, MODELS, "fastest")
 
 
-def test_the_second_incumbent_lies_a_coarse_step_away_from_the_first():
+def test_the_second_incumbent_is_the_fastest_on_every_model():
     rng = random.Random(5)
     evs = [evaluation(i, rng, certified=True) for i in range(40)]
-    first, second = incumbents(evs, MODELS, count=2, spacing=(0.15, 0.25))
-    assert first is choose(evs, MODELS)
-    assert (abs(first.observer.decay_rate - second.observer.decay_rate) >= 0.15
-            or abs(first.controller.decay_rate - second.controller.decay_rate) >= 0.25)
-    far = [ev for ev in evs if ev is not first and (abs(ev.observer.decay_rate - first.observer.decay_rate) >= 0.15
-           or abs(ev.controller.decay_rate - first.controller.decay_rate) >= 0.25)]
-    assert second is min(far, key=lambda ev: objectives(ev, MODELS)[0:1] + (objectives(ev, MODELS)[2],
-                                                                               objectives(ev, MODELS)[1],
-                                                                               objectives(ev, MODELS)[7], ev.key))
+    first, second = incumbents(evs, MODELS, count=2)
+    assert first is choose(evs, MODELS, "robot")
+    assert second is choose(evs, MODELS, "every-model") and second is not first
+    three = incumbents(evs, MODELS, count=3)
+    assert three[:2] == [first, second] and len({ev.key for ev in three}) == 3
 
 
 def test_without_a_certified_candidate_the_incumbent_is_the_nearest():

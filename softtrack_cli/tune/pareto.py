@@ -139,21 +139,23 @@ def incumbent(evaluations: Sequence[Evaluation], models: Sequence[str], on: str 
     return min(designed, key=lambda ev: (shortfall(ev), fastest_key(ev, models, on)))
 
 
-def incumbents(evaluations: Sequence[Evaluation], models: Sequence[str], on: str = "robot", *, count: int = 1,
-               spacing: tuple[float, float] = (0.0, 0.0)) -> list[Evaluation]:
-    """Up to ``count`` places for the refinement: the fastest certified candidates, each at
-    least one coarse ``spacing`` (in α_o or in α_c) from those already taken, so that a second
-    region of the space is refined too; without a certified candidate the nearest one
-    (:func:`incumbent`)."""
-    certified = sorted((ev for ev in evaluations if ev.certified), key=lambda ev: fastest_key(ev, models, on))
+
+def incumbents(evaluations: Sequence[Evaluation], models: Sequence[str], on: str = "robot", *,
+               count: int = 2) -> list[Evaluation]:
+    """Up to ``count`` places for the refinement: the fastest certified candidate by ``on``, the
+    fastest by the other criterion of :data:`FASTEST_ON` (the fastest on the robot and the fastest
+    on every model lie at the two ends of the front's speed), then the next fastest by ``on``;
+    without a certified candidate the nearest one (:func:`incumbent`)."""
+    certified = [ev for ev in evaluations if ev.certified]
     if not certified:
         best = incumbent(evaluations, models, on)
         return [] if best is None else [best]
+    other = next(o for o in FASTEST_ON if o != on)
+    by_on = sorted(certified, key=lambda ev: fastest_key(ev, models, on))
+    order = [by_on[0], min(certified, key=lambda ev: fastest_key(ev, models, other))] + by_on[1:]
     taken: list[Evaluation] = []
-    for ev in certified:
-        far = all(abs(ev.observer.decay_rate - t.observer.decay_rate) >= spacing[0] - 1e-12
-                  or abs(ev.controller.decay_rate - t.controller.decay_rate) >= spacing[1] - 1e-12 for t in taken)
-        if far:
+    for ev in order:
+        if all(ev.key != t.key for t in taken):
             taken.append(ev)
         if len(taken) == count:
             break

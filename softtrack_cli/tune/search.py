@@ -101,10 +101,9 @@ def search(problem: Problem, space: SearchSpace, runner: Any, *,
     obs, ctl = space.coarse()
     n_o, n_c, n = run(obs, ctl, [(o, c) for o in obs for c in ctl])
     rounds.append({"round": 0, "incumbents": [], "observers": n_o, "controllers": n_c, "candidates": n})
-    spacing = (space.step(space.observer_decay_rates, 0), space.step(space.controller_decay_rates, 0))
     for k in range(1, space.rounds + 1):
         ordered = [results[p] for p in sorted(results)]
-        bests = incumbents(ordered, models, space.fastest_on, count=space.incumbents, spacing=spacing)
+        bests = incumbents(ordered, models, space.fastest_on, count=space.incumbents)
         if not bests:
             break
         labels = [f"{b.observer.label()}; {b.controller.label()}" for b in bests]

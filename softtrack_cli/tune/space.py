@@ -13,8 +13,8 @@ The walk:
    :data:`CONTROLLER_DECAY_RATES`, the other choices at their base values (the config's, that
    is the defaults when the design is free).
 2. **Refinement** (successive halving, ``rounds`` times): around each incumbent (the
-   :data:`INCUMBENTS` fastest certified candidates a coarse step apart, or the one nearest to
-   certification), the decay rates one half-step either side (the step halves every round), and
+   :data:`INCUMBENTS` places: the fastest certified candidate on the robot and the fastest on
+   every model, or the one nearest to certification), the decay rates one half-step either side (the step halves every round), and
    each secondary choice moved one notch of its list (:data:`OBSERVER_GAIN_BOUNDS`,
    :data:`DISTURBANCE_ORDERS`, ...), one at a time.
 
@@ -55,9 +55,11 @@ REFERENCE_POLE_FACTORS = (1.5, 3.0, 6.0)
 #: Refinement rounds after the coarse grid: each halves the decay-rate step, so two rounds
 #: place the decay rates to a quarter of the coarse spacing (0.0375).
 REFINEMENT_ROUNDS = 2
-#: Places refined per round: the fastest certified candidate and the fastest one at least a
-#: coarse step away from it. On the trunk the fastest of the coarse grid sat at α_o = 0.75 while
-#: refining around α_o = 0.15 found loops as fast on the robot: one place can miss a region.
+#: Places refined per round: the fastest certified candidate on the robot and the fastest on
+#: every model (pareto.py). On the trunk the fastest of the coarse grid on the robot sat at
+#: α_o = 0.75 (0.44 s, 2.08 s on the refined mesh), while refining the fastest on every model
+#: (α_o = 0.15) found α_o = 0.1125, α_c = 0.425, κ_c = 300: 0.32 s on the robot, 0.92 s on the
+#: refined mesh. One place misses the other region.
 INCUMBENTS = 2
 #: Decay rates stay inside (DECAY_RATE_FLOOR, DECAY_RATE_CEILING) during refinement: α → 0
 #: is a loop on the unit circle, α → 1 a deadbeat one that no gain bound allows.
