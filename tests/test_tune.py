@@ -224,3 +224,18 @@ def test_workers_from_the_environment(monkeypatch):
     monkeypatch.setenv(WORKERS_VARIABLE, "two")
     with pytest.raises(ConfigError, match="--workers"):
         requested()
+
+
+def test_a_loop_that_holds_nothing_on_another_model_is_not_the_fastest():
+    o = ObserverChoice(0.3, 0, 10.0)
+    fragile = Evaluation(observer=o, controller=ControllerChoice(0.5, 100.0, 0.0, 1e4),
+                         radii={"robot": 0.8, "refined": 0.994}, proved=True, manifold_ratio=0.5,
+                         scores={"robot": ModelScores(0.3, 0.1, 1.0, 0.1, 0.0),
+                                 "refined": ModelScores(math.inf, math.inf, 30.0, 0.1, 0.0)})
+    holding = Evaluation(observer=o, controller=ControllerChoice(0.3, 100.0, 0.0, 1e4),
+                         radii={"robot": 0.8, "refined": 0.93}, proved=True, manifold_ratio=0.5,
+                         scores={"robot": ModelScores(0.6, 0.1, 1.0, 0.1, 0.0),
+                                 "refined": ModelScores(1.5, 1.2, 5.0, 0.1, 0.0)})
+    assert fragile.certified and holding.certified
+    assert choose([fragile, holding], MODELS) is holding
+    assert choose([fragile], MODELS) is fragile          # certified all the same, when alone

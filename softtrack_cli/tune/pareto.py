@@ -20,9 +20,11 @@ the config has no scenario for scores 0 for everyone (it decides nothing).
 **The fastest certified design** (what the search writes), among the certified candidates
 (stable on every model, (35) proved, manifold inside c), ``fastest_on``:
 
-- ``"robot"`` (the default): the smallest push recovery on the robot's plant; then the smallest
-  worst settling; then the smallest worst push recovery on the other models; then the smallest
-  largest spectral radius;
+- ``"robot"`` (the default): first the candidates that recover the push and settle on every
+  model within their scenarios (a loop stable at ρ = 0.994 on a finer mesh is certified, but it
+  holds nothing there); among them the smallest push recovery on the robot's plant; then the
+  smallest worst settling; then the smallest worst push recovery on the other models; then the
+  smallest largest spectral radius;
 - ``"every-model"``: the smallest push recovery worst over all models; then the smallest worst
   settling; then the smallest largest spectral radius; then the robot's push recovery.
 
@@ -104,7 +106,8 @@ def fastest_key(ev: Evaluation, models: Sequence[str], on: str = "robot") -> tup
     """The order in which certified candidates are preferred (module docstring)."""
     push, push_models, settling, *_, radius = objectives(ev, models)
     if on == "robot":
-        return (push, settling, push_models, radius, ev.key)
+        holds = math.isfinite(push_models) and math.isfinite(settling)
+        return (not holds, push, settling, push_models, radius, ev.key)
     if on == "every-model":
         return (max(push, push_models), settling, radius, push, ev.key)
     raise ValueError(f"fastest_on must be one of {FASTEST_ON}, got {on!r}")
