@@ -43,11 +43,11 @@ assemble:
 # P1 elements converge from the stiff side, so the finer mesh is the more accurate robot): remove
 # these two sections and `softtrack run` searches them again
 observer:
-  decay_rate: 0.75
+  decay_rate: 0.1125
   disturbance_order: 0
   gain_bound: 10.0
 controller:
-  decay_rate: 0.45
-  gain_bound: 30.0
+  decay_rate: 0.425
+  gain_bound: 300.0
   effort_penalty: 0.0
   condition_bound: 10000.0
