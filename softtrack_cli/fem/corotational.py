@@ -297,28 +297,43 @@ def _sym(S: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class CorotationalElasticity:
-    """Corotational P1 linear elasticity of a body on its free DOFs (module notes, (61)–(63)).
+    """Corotational linear elasticity of a body on its free DOFs (module notes, (61)–(63)),
+    P1 or P2.
 
-    Build it with :meth:`from_mesh`. Element arrays are component-major (the (E,) array of
-    each component), so that every kernel is a few dozen whole-array operations.
+    The kernels work on *integration cells*: a P1 element is one cell (its constant ``F``,
+    weight ``V``, gradients ``g_a`` of its 4 nodes); a P2 element is the 4 cells of the
+    degree-2 rule its linear stiffness is integrated with (:data:`.quadrature.DEGREE_2`),
+    each with its own ``F_q``, weight ``w_q det J_q / 6`` and gradients ``∇N_a(ξ_q)`` of its
+    10 nodes (method.md §10b). Every formula of (61)–(63) holds per cell with ``g_a`` replaced
+    by the cell's gradients; the element's force, energy and tangents are the sums over its
+    cells.
+
+    Build it with :meth:`from_mesh` (P1) or :meth:`from_quadratic` (P2). Cell arrays are
+    component-major (the (P,) array of each component), so that every kernel is a few dozen
+    whole-array operations.
 
     Attributes
     ----------
-    tets : (E, 4) int64
+    tets : (E, n_a) int64
+        Elements (``n_a`` = 4 for P1, 10 for P2).
     free_dofs : (n,) int64
         Global DOFs ``3 node + axis`` that move.
     n_nodes : int
-    gradients : (E, 4, 3) float, 1/m
-        Rest barycentric gradients ``g_a``.
-    volumes : (E,) float, m³
-    lam, mu : (E,) float, Pa
-        Lamé parameters.
-    gather : (12 E, n) csr_matrix
-        Element nodal vectors from the free DOFs, ordered (node a, axis i, element e):
-        ``(gather @ u).reshape(4, 3, E)[a, i]`` is ``u`` of local node ``a``, axis ``i``
+    gradients : (P, n_a, 3) float, 1/m
+        Rest shape-function gradients of every cell (``P = E`` for P1, ``4 E`` for P2, cells
+        of one element consecutive).
+    volumes : (P,) float, m³
+        The volume each cell stands for (its quadrature weight).
+    lam, mu : (P,) float, Pa
+        Lamé parameters of each cell's element.
+    gather : (3 n_a P, n) csr_matrix
+        Cell nodal vectors from the free DOFs, ordered (node a, axis i, cell p):
+        ``(gather @ u).reshape(n_a, 3, P)[a, i]`` is ``u`` of local node ``a``, axis ``i``
         (fixed DOFs give zero rows).
-    scatter : (n, 12 E) csr_matrix
-        ``gatherᵀ``: sums element nodal forces (same order) into the free DOFs.
+    scatter : (n, 3 n_a P) csr_matrix
+        ``gatherᵀ``: sums cell nodal forces (same order) into the free DOFs.
+    cells_per_element : int
+        1 (P1) or 4 (P2).
     """
 
     tets: np.ndarray
@@ -330,6 +345,7 @@ class CorotationalElasticity:
     mu: np.ndarray
     gather: sp.csr_matrix
     scatter: sp.csr_matrix
+    cells_per_element: int = 1
 
     @classmethod
     def from_mesh(cls, nodes: np.ndarray, tets: np.ndarray, free_dofs: np.ndarray,
@@ -356,41 +372,80 @@ class CorotationalElasticity:
         nodes = np.asarray(nodes, dtype=float)
         tets = np.asarray(tets, dtype=np.int64)
         if tets.ndim != 2 or tets.shape[1] != 4:
-            raise InputError(f"corotational elasticity: P1 tetrahedra (E, 4) only, got elements of shape "
-                             f"{tets.shape}")
-        E = len(tets)
+            raise InputError(f"corotational elasticity: P1 tetrahedra (E, 4) here (P2: from_quadratic), got "
+                             f"elements of shape {tets.shape}")
         grads, volumes = shape_gradients(nodes, tets)
+        return cls._build(len(nodes), tets, grads, volumes, 1, free_dofs, young_modulus, poisson_ratio)
+
+    @classmethod
+    def from_quadratic(cls, qt, free_dofs: np.ndarray, young_modulus: float | np.ndarray,
+                       poisson_ratio: float | np.ndarray) -> "CorotationalElasticity":
+        """Cell data and the gather/scatter maps of a P2 mesh (method.md §10b).
+
+        Parameters
+        ----------
+        qt : QuadraticTets
+            The 10-node mesh (:func:`~softtrack_cli.fem.p2.body_quadratic_tets`); ``free_dofs``
+            index its nodes.
+        free_dofs : (n,) int
+        young_modulus : float or (E,) float, Pa
+        poisson_ratio : float or (E,) float
+
+        Raises
+        ------
+        InputError
+            An element with a non-positive Jacobian at a quadrature point.
+        ValueError
+            Out-of-range material parameters.
+        """
+        from .p2 import element_geometry
+        from .quadrature import DEGREE_2
+
+        tets = np.asarray(qt.tets, dtype=np.int64)
+        E = len(tets)
+        grads, wdet = element_geometry(qt, DEGREE_2, slice(0, E))  # (E, q, 10, 3), (E, q)
+        q = wdet.shape[1]
+        return cls._build(qt.n_nodes, tets, grads.reshape(E * q, 10, 3), wdet.reshape(E * q), q, free_dofs,
+                          young_modulus, poisson_ratio)
+
+    @classmethod
+    def _build(cls, n_nodes: int, tets: np.ndarray, grads: np.ndarray, volumes: np.ndarray, per: int,
+               free_dofs: np.ndarray, young_modulus, poisson_ratio) -> "CorotationalElasticity":
+        E, n_a = tets.shape
+        P = E * per
         young = _elementwise(young_modulus, E)
         nu = _elementwise(poisson_ratio, E)
         if young.shape != (E,) or nu.shape != (E,):
             raise InputError(f"corotational elasticity: material arrays must have shape ({E},)")
         if np.any(~(young > 0)) or np.any(~((nu > -1.0) & (nu < 0.5))):
             raise ValueError("young_modulus must be > 0 Pa and poisson_ratio in (-1, 0.5) everywhere")
-        lam = young * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
-        mu = young / (2.0 * (1.0 + nu))
+        lam = np.repeat(young * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)), per)
+        mu = np.repeat(young / (2.0 * (1.0 + nu)), per)
+        cells = np.repeat(tets, per, axis=0)  # (P, n_a)
         free_dofs = np.asarray(free_dofs, dtype=np.int64)
-        position = np.full(3 * len(nodes), -1, dtype=np.int64)
+        position = np.full(3 * n_nodes, -1, dtype=np.int64)
         position[free_dofs] = np.arange(free_dofs.size)
-        # row (a, i, e): DOF 3 tets[e, a] + i
-        dofs = (3 * tets.T[:, None, :] + np.arange(3)[None, :, None]).reshape(-1)
+        # row (a, i, p): DOF 3 cells[p, a] + i
+        dofs = (3 * cells.T[:, None, :] + np.arange(3)[None, :, None]).reshape(-1)
         col = position[dofs]
         keep = col >= 0
         rows = np.flatnonzero(keep)
-        gather = sp.csr_matrix((np.ones(rows.size), (rows, col[keep])), shape=(12 * E, free_dofs.size))
+        gather = sp.csr_matrix((np.ones(rows.size), (rows, col[keep])), shape=(3 * n_a * P, free_dofs.size))
         scatter = sp.csr_matrix(gather.T)
-        out = cls(tets, free_dofs, len(nodes), grads, volumes, lam, mu, gather, scatter)
-        # volume-weighted node-element incidence on the free nodes (nodal rotations)
+        out = cls(tets, free_dofs, n_nodes, grads, volumes, lam, mu, gather, scatter, per)
+        object.__setattr__(out, "_cells", cells)
+        # volume-weighted node-cell incidence on the free nodes (nodal rotations)
         free_nodes = free_dofs[::3] // 3
-        node_pos = np.full(len(nodes), -1, dtype=np.int64)
+        node_pos = np.full(n_nodes, -1, dtype=np.int64)
         node_pos[free_nodes] = np.arange(free_nodes.size)
-        rows_n = node_pos[tets.ravel()]
+        rows_n = node_pos[cells.ravel()]
         ok = rows_n >= 0
-        incidence = sp.csr_matrix((np.repeat(volumes, 4)[ok], (rows_n[ok], np.repeat(np.arange(E), 4)[ok])),
-                                  shape=(free_nodes.size, E))
+        incidence = sp.csr_matrix((np.repeat(volumes, n_a)[ok], (rows_n[ok], np.repeat(np.arange(P), n_a)[ok])),
+                                  shape=(free_nodes.size, P))
         weight = np.asarray(incidence.sum(axis=1)).ravel()
         incidence = sp.csr_matrix(sp.diags(1.0 / weight) @ incidence)  # rows sum to 1
         object.__setattr__(out, "_incidence", incidence)
-        # component-major copies for the kernels: g[a, j] and V g[a, j], (4, 3, E, 1)
+        # component-major copies for the kernels: g[a, j] and V g[a, j], (n_a, 3, P, 1)
         gT = np.ascontiguousarray(grads.transpose(1, 2, 0))[..., None]
         object.__setattr__(out, "_g", gT)
         object.__setattr__(out, "_Vg", gT * volumes[None, None, :, None])
@@ -407,33 +462,48 @@ class CorotationalElasticity:
         """``E``."""
         return len(self.tets)
 
+    @property
+    def n_cells(self) -> int:
+        """``P``: integration cells (``E`` for P1, ``4 E`` for P2)."""
+        return len(self.volumes)
+
+    @property
+    def nodes_per_element(self) -> int:
+        """``n_a``: 4 (P1) or 10 (P2)."""
+        return self.tets.shape[1]
+
+    def element_of_cell(self, cell: int) -> int:
+        """The element a cell belongs to."""
+        return int(cell) // self.cells_per_element
+
     # -- kinematics -----------------------------------------------------------------------
     def _gradient_of(self, w: np.ndarray) -> np.ndarray:
-        """``Σ_a w_a ⊗ g_a`` of every element, (3, 3, E, k), from free-DOF vectors (n, k)."""
+        """``Σ_a w_a ⊗ g_a`` of every cell, (3, 3, P, k), from free-DOF vectors (n, k)."""
         k = w.shape[1]
-        we = np.asarray(self.gather @ w).reshape(4, 3, self.n_elements, k)
+        n_a = self.nodes_per_element
+        we = np.asarray(self.gather @ w).reshape(n_a, 3, self.n_cells, k)
         g = self._g
-        out = np.empty((3, 3, self.n_elements, k))
+        out = np.empty((3, 3, self.n_cells, k))
         for i in range(3):
             for j in range(3):
                 o = out[i, j]
                 np.multiply(we[0, i], g[0, j], out=o)
-                o += we[1, i] * g[1, j]
-                o += we[2, i] * g[2, j]
-                o += we[3, i] * g[3, j]
+                for a in range(1, n_a):
+                    o += we[a, i] * g[a, j]
         return out
 
     def _nodal(self, P: np.ndarray) -> np.ndarray:
-        """Nodal forces ``V P g_a`` of every element, summed into the free DOFs, (n, k)."""
+        """Nodal forces ``V P g_a`` of every cell, summed into the free DOFs, (n, k)."""
         Vg = self._Vg
-        f = np.empty((4, 3) + P.shape[2:])
-        for a in range(4):
+        n_a = self.nodes_per_element
+        f = np.empty((n_a, 3) + P.shape[2:])
+        for a in range(n_a):
             for i in range(3):
                 o = f[a, i]
                 np.multiply(P[i, 0], Vg[a, 0], out=o)
                 o += P[i, 1] * Vg[a, 1]
                 o += P[i, 2] * Vg[a, 2]
-        return np.asarray(self.scatter @ f.reshape(12 * self.n_elements, -1))
+        return np.asarray(self.scatter @ f.reshape(3 * n_a * self.n_cells, -1))
 
     def element_state(self, u: np.ndarray) -> ElementState:
         """Deformation gradients and rotations of every element.
@@ -540,8 +610,8 @@ class CorotationalElasticity:
         return self._nodal(_mm(R, self._stress(Sv)))
 
     def nodal_rotations(self, R: np.ndarray) -> np.ndarray:
-        """A rotation per free node: the polar factor of the volume-weighted mean of its
-        elements' rotations, (3, 3, N_free, k), from element rotations (3, 3, E, k).
+        """A rotation per free node: the polar factor of the volume-weighted mean of the
+        rotations of its cells, (3, 3, N_free, k), from cell rotations (3, 3, P, k).
 
         Free nodes are in the order of :attr:`free_dofs` (DOFs ``3 i, 3 i + 1, 3 i + 2``
         of free node ``i``).
@@ -561,20 +631,29 @@ class CorotationalElasticity:
         return pat
 
     def assemble(self, element_matrices: np.ndarray) -> sp.csr_matrix:
-        """Sum (E, 12, 12) element matrices (local DOF ``3 a + i``) into an (n, n) csr matrix.
+        """Sum (E, 3 n_a, 3 n_a) element matrices (local DOF ``3 a + i``) into an (n, n) csr matrix.
 
         The pattern (free DOFs only) is built once per body; each call is one ``bincount``.
         """
         return self._pattern().assemble(element_matrices)
 
     def _rotated_gradients(self, state: ElementState, column: int) -> tuple[np.ndarray, np.ndarray]:
-        R = np.ascontiguousarray(np.moveaxis(state.R[:, :, :, column], 2, 0))  # (E, 3, 3)
+        R = np.ascontiguousarray(np.moveaxis(state.R[:, :, :, column], 2, 0))  # (P, 3, 3)
         return R, np.matmul(self.gradients, np.transpose(R, (0, 2, 1)))  # rows (R g_a)ᵀ
 
     def rotated_stiffness_blocks(self, state: ElementState, column: int = 0) -> np.ndarray:
-        """Element matrices of ``K_R = Σ R K_e Rᵀ``, (E, 12, 12), N/m (module notes)."""
+        """Element matrices of ``K_R = Σ R K_e Rᵀ``, (E, 3 n_a, 3 n_a), N/m (module notes;
+        for P2 the sum over the element's cells of their rotated stiffness)."""
         _, gr = self._rotated_gradients(state, column)
-        return _isotropic_blocks(gr, self.gradients, self.volumes, self.lam, self.mu)
+        return self._per_element(_isotropic_blocks(gr, self.gradients, self.volumes, self.lam, self.mu))
+
+    def _per_element(self, cell_blocks: np.ndarray) -> np.ndarray:
+        """Sum the (P, d, d) blocks of each element's cells, (E, d, d)."""
+        q = self.cells_per_element
+        if q == 1:
+            return cell_blocks
+        d = cell_blocks.shape[-1]
+        return cell_blocks.reshape(self.n_elements, q, d, d).sum(axis=1)
 
     def rotated_stiffness(self, u: np.ndarray, state: ElementState | None = None, column: int = 0
                           ) -> sp.csr_matrix:
@@ -584,7 +663,8 @@ class CorotationalElasticity:
         return self.assemble(self.rotated_stiffness_blocks(state, column))
 
     def tangent_blocks(self, state: ElementState, column: int = 0, with_rotated: bool = False):
-        """Element matrices of the consistent tangent ``∂f/∂u`` (63), (E, 12, 12), N/m.
+        """Element matrices of the consistent tangent ``∂f/∂u`` (63), (E, 3 n_a, 3 n_a), N/m
+        (summed over each element's cells).
 
         With ``with_rotated``, also those of ``K_R`` (the first term below): ``(K_T, K_R)``.
 
@@ -593,7 +673,7 @@ class CorotationalElasticity:
         and ``C:sym([ω]× S) = μ ([ω]× S − S [ω]×)`` (``tr([ω]× S) = 0``).
         """
         R, gr = self._rotated_gradients(state, column)
-        E = self.n_elements
+        P, d = self.n_cells, 3 * self.nodes_per_element
         g, V, lam, mu = self.gradients, self.volumes, self.lam, self.mu
         F = np.moveaxis(state.F[:, :, :, column], 2, 0)
         S = np.matmul(np.transpose(R, (0, 2, 1)), F)
@@ -603,14 +683,14 @@ class CorotationalElasticity:
         sigma = (lam * tr_eps)[:, None, None] * eye + (2.0 * mu)[:, None, None] * (S - eye)
         A = np.trace(S, axis1=1, axis2=2)[:, None, None] * eye - S
         Ainv = np.linalg.inv(A)
-        gx = _skew(g)  # (E, 4, 3, 3) = [g_a]×
+        gx = _skew(g)  # (P, n_a, 3, 3) = [g_a]×
         Y = -_skew(np.einsum("eij,eaj->eai", sigma - mu[:, None, None] * S, g)) \
-            - mu[:, None, None, None] * np.matmul(S[:, None], gx)  # (E, 4, 3, 3)
+            - mu[:, None, None, None] * np.matmul(S[:, None], gx)  # (P, n_a, 3, 3)
         B = np.matmul(Ainv[:, None], np.matmul(gx, np.transpose(R, (0, 2, 1))[:, None]))  # A⁻¹[g_b]×Rᵀ
         RY = np.matmul(R[:, None], Y) * V[:, None, None, None]  # V R Y_a
-        geo = np.matmul(RY[:, :, None], B[:, None, :])  # (E, 4, 4, 3, 3)
-        rotated = _isotropic_blocks(gr, g, V, lam, mu)
-        blocks = rotated + geo.transpose(0, 1, 3, 2, 4).reshape(E, 12, 12)
+        geo = np.matmul(RY[:, :, None], B[:, None, :])  # (P, n_a, n_a, 3, 3)
+        rotated = self._per_element(_isotropic_blocks(gr, g, V, lam, mu))
+        blocks = rotated + self._per_element(geo.transpose(0, 1, 3, 2, 4).reshape(P, d, d))
         return (blocks, rotated) if with_rotated else blocks
 
     def tangent(self, u: np.ndarray, state: ElementState | None = None, column: int = 0) -> sp.csr_matrix:
@@ -620,12 +700,13 @@ class CorotationalElasticity:
         return self.assemble(self.tangent_blocks(state, column))
 
     def worst_element(self, state: ElementState, column: int = 0) -> tuple[int, float, float]:
-        """The element farthest from its rest shape: (index, det F, max |ε|)."""
+        """The element farthest from its rest shape: (element index, det F, max |ε|) of its
+        worst cell (the smallest ``det F`` if one is inverted, else the largest strain)."""
         eps = state.strain()[:, :, :, column]
         size = np.max(np.abs(eps.reshape(9, -1)), axis=0)
         det = state.det[:, column]
-        e = int(np.argmin(det)) if np.any(det <= 0) else int(np.argmax(size))
-        return e, float(det[e]), float(size[e])
+        p = int(np.argmin(det)) if np.any(det <= 0) else int(np.argmax(size))
+        return self.element_of_cell(p), float(det[p]), float(size[p])
 
 
 def _skew(w: np.ndarray) -> np.ndarray:
@@ -638,32 +719,33 @@ def _skew(w: np.ndarray) -> np.ndarray:
 
 
 def _isotropic_blocks(gr: np.ndarray, g: np.ndarray, V: np.ndarray, lam: np.ndarray, mu: np.ndarray) -> np.ndarray:
-    """Element stiffness ``V (λ g'_a g'_bᵀ + μ g'_b g'_aᵀ + μ (g_a·g_b) I)``, (E, 12, 12)."""
-    E = len(V)
+    """Cell stiffness ``V (λ g'_a g'_bᵀ + μ g'_b g'_aᵀ + μ (g_a·g_b) I)``, (P, 3 n_a, 3 n_a)."""
+    E, n_a = g.shape[0], g.shape[1]
     outer = gr[:, :, None, :, None] * gr[:, None, :, None, :]  # [e, a, b, i, j] = g'_ai g'_bj
     dot = np.einsum("eak,ebk->eab", g, g)
     blk = (lam * V)[:, None, None, None, None] * outer + (mu * V)[:, None, None, None, None] * np.swapaxes(outer, 3, 4)
     blk += ((mu * V)[:, None, None] * dot)[:, :, :, None, None] * np.eye(3)
-    return blk.transpose(0, 1, 3, 2, 4).reshape(E, 12, 12)
+    return blk.transpose(0, 1, 3, 2, 4).reshape(E, 3 * n_a, 3 * n_a)
 
 
 @dataclass(frozen=True, eq=False)
 class _ElementPattern:
-    """Where each entry of the (E, 12, 12) element matrices lands in the free-DOF csr data."""
+    """Where each entry of the (E, d, d) element matrices (``d = 3 n_a``) lands in the free-DOF csr data."""
 
     shape: tuple[int, int]
     indptr: np.ndarray
     indices: np.ndarray
-    positions: np.ndarray  # (E·144,) index into data, −1 for entries on fixed DOFs
+    positions: np.ndarray  # (E·d²,) index into data, −1 for entries on fixed DOFs
 
     @classmethod
     def build(cls, tets: np.ndarray, free_dofs: np.ndarray, n_nodes: int) -> "_ElementPattern":
         n = free_dofs.size
         position = np.full(3 * n_nodes, -1, dtype=np.int64)
         position[free_dofs] = np.arange(n)
-        loc = position[(3 * tets[:, :, None] + np.arange(3)).reshape(len(tets), 12)]  # (E, 12)
-        rows = np.repeat(loc, 12, axis=1).ravel()
-        cols = np.tile(loc, (1, 12)).ravel()
+        d = 3 * tets.shape[1]
+        loc = position[(3 * tets[:, :, None] + np.arange(3)).reshape(len(tets), d)]  # (E, d)
+        rows = np.repeat(loc, d, axis=1).ravel()
+        cols = np.tile(loc, (1, d)).ravel()
         valid = (rows >= 0) & (cols >= 0)
         keys = rows[valid] * n + cols[valid]
         unique, inverse = np.unique(keys, return_inverse=True)
@@ -721,12 +803,20 @@ class CableGeometry:
         object.__setattr__(self, "_map_t", sp.csr_matrix(self.segment_map.T))
 
     @classmethod
-    def from_mesh(cls, mesh: BodyMesh, free_dofs: np.ndarray) -> "CableGeometry":
-        """Locate every cable's attached points in the mesh (as :func:`.cables.cable_matrix`)."""
+    def from_mesh(cls, mesh: BodyMesh, free_dofs: np.ndarray, interpolation=None) -> "CableGeometry":
+        """Locate every cable's attached points in the mesh (as :func:`.cables.cable_matrix`).
+
+        ``interpolation``: None (P1, barycentric in the 4-node tetrahedra) or the 10-node mesh
+        (:class:`~softtrack_cli.fem.p2.QuadraticTets`: through the P2 shape functions, as the
+        linear P2 model attaches them, :func:`.cables.point_weights`); ``free_dofs`` index
+        its nodes.
+        """
+        from .cables import point_weights
+
         if not mesh.cables:
             raise InputError("mesh: no cables; at least one cable is needed to actuate the body")
         tets = np.asarray(mesh.tets, dtype=np.int64)
-        n_nodes = len(mesh.nodes)
+        n_nodes = len(mesh.nodes) if interpolation is None else interpolation.n_nodes
         free_dofs = np.asarray(free_dofs, dtype=np.int64)
         position = np.full(3 * n_nodes, -1, dtype=np.int64)
         position[free_dofs] = np.arange(free_dofs.size)
@@ -742,8 +832,9 @@ class CableGeometry:
                 for sign, jj in ((1.0, j + 1), (-1.0, j)):
                     if jj == 0:
                         continue
-                    nodes_j = tets[att.tet_index[jj - 1]]
-                    beta = att.barycentric[jj - 1]
+                    nodes_j, beta = point_weights(tets, att.tet_index[jj - 1:jj],
+                                                  att.barycentric[jj - 1:jj], interpolation)
+                    nodes_j, beta = nodes_j[0], beta[0]
                     for axis in range(3):
                         c = position[3 * nodes_j + axis]
                         ok = c >= 0
@@ -858,6 +949,34 @@ def gravity_load(nodes: np.ndarray, tets: np.ndarray, density: float | np.ndarra
     return full[np.asarray(free_dofs, dtype=np.int64)]
 
 
+def gravity_load_p2(qt, density: float | np.ndarray, gravity: Sequence[float] | np.ndarray,
+                    free_dofs: np.ndarray) -> np.ndarray:
+    """Nodal forces of the body's weight on a P2 mesh's free DOFs, (n,), N.
+
+    ``f_a = g ∫ ρ N_a dV`` by the degree-5 rule of the consistent mass (exact on straight
+    elements: ``−ρVg/20`` per vertex, ``ρVg/5`` per mid-edge node; the sum is the weight).
+
+    Parameters
+    ----------
+    qt : QuadraticTets
+    density : float or (E,) float, kg/m³
+    gravity : (3,) float, m/s²
+    free_dofs : (n,) int
+        Indices into the 10-node mesh's DOFs.
+    """
+    from .p2 import element_geometry, shape_values
+    from .quadrature import DEGREE_5
+
+    g = np.asarray(gravity, dtype=float).reshape(3)
+    E = len(qt.tets)
+    _, w = element_geometry(qt, DEGREE_5, slice(0, E))  # (E, q)
+    rho = np.broadcast_to(np.asarray(density, dtype=float), (E,))
+    integral = np.einsum("eq,qa->ea", w * rho[:, None], shape_values(DEGREE_5.points))  # ∫ρ N_a, (E, 10)
+    node_mass = np.bincount(qt.tets.ravel(), weights=integral.ravel(), minlength=qt.n_nodes)
+    full = (node_mass[:, None] * g[None, :]).ravel()
+    return full[np.asarray(free_dofs, dtype=np.int64)]
+
+
 # ----------------------------------------------------------------------------------------
 # The body: elasticity, cables, gravity
 # ----------------------------------------------------------------------------------------
@@ -891,32 +1010,61 @@ class CorotationalBody:
     @classmethod
     def from_mesh(cls, mesh: BodyMesh, free_dofs: np.ndarray, *, young_modulus: float | np.ndarray,
                   poisson_ratio: float | np.ndarray, density: float | np.ndarray,
-                  gravity: Sequence[float] | None = None) -> "CorotationalBody":
+                  gravity: Sequence[float] | None = None, element: str = "P1") -> "CorotationalBody":
         """The body of a mesh with its material (the same data stage ``assemble`` uses).
 
         Parameters
         ----------
         mesh : BodyMesh
         free_dofs : (n,) int
-            As in the :class:`~softtrack_cli.fem.types.MechanicalModel`.
+            As in the :class:`~softtrack_cli.fem.types.MechanicalModel` (for P2 they index
+            the 10-node mesh's nodes, vertices first).
         young_modulus : float or (E,) float, Pa
         poisson_ratio : float or (E,) float
         density : float or (E,) float, kg/m³
             For the weight only (the mass matrix is the model's ``M``).
         gravity : (3,) float or None, m/s²
             None or zeros: no weight.
+        element : {"P1", "P2"}
+            The tetrahedra of the linear model (``assemble.element``): P2 builds the 10-node
+            mesh of :func:`~softtrack_cli.fem.p2.body_quadratic_tets` (the mesh's mid-edge
+            nodes), its cells at the stiffness's quadrature points, and attaches cables and
+            markers through the P2 shape functions.
+
+        Raises
+        ------
+        InputError
+            An unknown element, or the free DOFs of another mesh.
         """
         from .outputs import marker_rows
 
-        elasticity = CorotationalElasticity.from_mesh(mesh.nodes, mesh.tets, free_dofs, young_modulus,
-                                                      poisson_ratio)
-        cables = CableGeometry.from_mesh(mesh, free_dofs)
+        free_dofs = np.asarray(free_dofs, dtype=np.int64)
+        if element == "P1":
+            qt = None
+            elasticity = CorotationalElasticity.from_mesh(mesh.nodes, mesh.tets, free_dofs, young_modulus,
+                                                          poisson_ratio)
+        elif element == "P2":
+            from .p2 import body_quadratic_tets
+
+            qt = body_quadratic_tets(mesh)
+            elasticity = CorotationalElasticity.from_quadratic(qt, free_dofs, young_modulus, poisson_ratio)
+        else:
+            raise InputError(f"corotational body: element must be 'P1' or 'P2', got {element!r}")
+        n_nodes = len(mesh.nodes) if qt is None else qt.n_nodes
+        if free_dofs.size and (free_dofs.max() >= 3 * n_nodes or free_dofs.min() < 0):
+            raise InputError(f"corotational body: free DOFs up to {int(free_dofs.max())} for a {element} mesh of "
+                             f"{n_nodes} nodes ({3 * n_nodes} DOFs): the model belongs to another mesh or element")
+        cables = CableGeometry.from_mesh(mesh, free_dofs, qt)
         g = np.zeros(3) if gravity is None else np.asarray(gravity, dtype=float).reshape(3)
         if not np.all(np.isfinite(g)):
             raise InputError(f"gravity must be finite, got {g.tolist()}")
-        weight = (gravity_load(mesh.nodes, mesh.tets, density, g, free_dofs) if np.any(g)
-                  else np.zeros(len(free_dofs)))
-        markers = marker_rows(mesh, free_dofs)
+        if not np.any(g):
+            weight = np.zeros(len(free_dofs))
+        elif qt is None:
+            weight = gravity_load(mesh.nodes, mesh.tets, density, g, free_dofs)
+        else:
+            weight = gravity_load_p2(qt, density, g, free_dofs)
+        markers = marker_rows(mesh, free_dofs, qt)
         size = float(np.linalg.norm(np.ptp(np.asarray(mesh.nodes, dtype=float), axis=0)))
         return cls(elasticity, cables, weight, sp.csr_matrix(markers.matrix), markers.names, g, size)
 
