@@ -4,7 +4,7 @@ Reads the artifacts of the default trunk (``softtrack run configs/trunk.yaml``; 
 Makefile's OUT is ``build/trunk``) and the config for the material, then prints:
 
 1. the costs of the parts: the equilibrium under the pretension, the plant's construction,
-   one residual evaluation (element forces of all 6642 elements), one solve with the
+   one residual evaluation (the forces of every element), one solve with the
    iteration matrix, one refactorisation (tangent assembly and factorisation), the batched
    polar decomposition against ``numpy.linalg.svd``;
 2. the closed-loop scenarios of the config (point to point, push, sinusoid of 10 s, beyond
@@ -64,13 +64,14 @@ def main() -> None:
 def run(args) -> None:
     from softtrack_cli.artifacts import artifact_path, open_artifact
     from softtrack_cli.config import load_config
-    from softtrack_cli.fem.corotational import CorotationalBody, polar_rotations, solve_equilibrium
+    from softtrack_cli.fem.corotational import polar_rotations, solve_equilibrium
     from softtrack_cli.simulate.closed_loop import ActuatorLimits, FullOrderPlant, force_directions, point_load
     from softtrack_cli.simulate.nonlinear_plant import DEFAULT_NONLINEAR_SUBSTEPS, CorotationalPlant
     from softtrack_cli.simulate.scenarios import run_scenario, static_gain
     from softtrack_cli.stages.assemble_stage import mechanical_from_artifact
     from softtrack_cli.stages.mesh_stage import body_from_artifact
-    from softtrack_cli.stages.simulate_stage import _scenarios
+    from softtrack_cli.stages.nonlinear_setup import nonlinear_body
+    from softtrack_cli.stages.scenario_setup import shaped_scenarios
     from softtrack_cli.stages.synth_stages import loop_from_artifacts
 
     out = Path(args.out)
@@ -81,14 +82,12 @@ def run(args) -> None:
     mech, h, _ = mechanical_from_artifact(op("assemble"))
     design = loop_from_artifacts(op("reduce"), op("synth-observer"), op("synth-controller"))
     substeps = DEFAULT_NONLINEAR_SUBSTEPS if args.substeps is None else args.substeps
-    print(f"trunk: {len(mesh.nodes)} nodes, {len(mesh.tets)} tetrahedra, n = {mech.n} DOFs, h = {h} s, "
+    print(f"trunk: {config.assemble.element}, {len(mesh.nodes)} vertices, {len(mesh.tets)} tetrahedra, n = {mech.n} DOFs, h = {h} s, "
           f"{substeps} substeps")
 
     # 1. the parts ---------------------------------------------------------------------
     t0 = time.perf_counter()
-    body = CorotationalBody.from_mesh(mesh, mech.free_dofs, young_modulus=mat.young_modulus,
-                                      poisson_ratio=mat.poisson_ratio, density=mat.density,
-                                      gravity=config.assemble.gravity)
+    body = nonlinear_body(config, mesh, mech)
     t_body = time.perf_counter() - t0
     t0 = time.perf_counter()
     eq = solve_equilibrium(body, mech.pretension, start=mech.equilibrium)
@@ -113,15 +112,19 @@ def run(args) -> None:
     Fs = np.ascontiguousarray(np.moveaxis(F[:, :, :, 0], 2, 0))
     t_svd = timed(lambda: np.linalg.svd(Fs), 3)
     t_ref = timed(lambda: st._new_matrix(ua[:, 0]), 2)
-    print(f"one residual evaluation {1e3 * t_res:.2f} ms (polar of {el.n_elements} elements "
+    print(f"one residual evaluation {1e3 * t_res:.2f} ms (polar of {el.n_cells} cells of {el.n_elements} elements "
           f"{1e3 * t_polar:.2f} ms; batched SVD {1e3 * t_svd:.1f} ms); one solve ({st._shared.factor.backend}) "
           f"{1e3 * t_solve:.2f} ms; one refactorisation {1e3 * t_ref:.0f} ms")
 
     # 2. the scenarios -------------------------------------------------------------------
     names = list(mech.tracked_names)
     limits = ActuatorLimits.from_mechanical(mech)
-    scenarios = [sc for sc in _scenarios(config.simulate, names, h, static_gain(mech), limits)
-                 if sc.name in args.scenarios]
+    # the built-in scenarios, shaped as stage simulate shapes them (the wanted trajectories of
+    # simulate.trajectories are left out: the benchmark times the four built-in ones)
+    cfg = config.model_copy(update={"simulate": config.simulate.model_copy(update={"trajectories": []})})
+    shaped = {item.scenario.name: item for item in shaped_scenarios(cfg, Path(args.config).parent, mech, design,
+                                                                    limits, static_gain(mech))}
+    scenarios = [shaped[n].scenario for n in args.scenarios if n in shaped]
     load = point_load(mech, marker=config.simulate.marker)
     basis = force_directions([sc.push.force for sc in scenarios if sc.push is not None])
     linear = FullOrderPlant.accurate(mech, h, substeps=config.plant.substeps, rho_inf=config.plant.rho_inf,
@@ -130,7 +133,7 @@ def run(args) -> None:
         nl = CorotationalPlant.build(body, mech, h, substeps=substeps, equilibrium=eq, load=load,
                                      force_basis=basis, W=design.reduced.W)
         t0, c0 = time.perf_counter(), time.process_time()
-        res = run_scenario(sc, design, nl, limits)
+        res = run_scenario(sc, design, nl, limits, s_star=shaped[sc.name].s_star)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         s = nl.stepper.stats
         reach = 1e3 * np.linalg.norm(res.y_t[:, :3], axis=1).max()
@@ -139,12 +142,12 @@ def run(args) -> None:
                 f"{s.refactorisations} refactorisations, {s.subdivisions} subdivisions, {s.line_searches} line searches; "
                 f"tip reach {reach:.2f} mm")
         if not args.no_reference:
-            ref = run_scenario(sc, design, linear, limits)
+            ref = run_scenario(sc, design, linear, limits, s_star=shaped[sc.name].s_star)
             line += f", max |tip − linear (20 substeps)| {1e3 * np.abs(res.y_t[:, :3] - ref.y_t[:, :3]).max():.4f} mm"
         if args.accuracy:
             fine = CorotationalPlant.build(body, mech, h, substeps=20, equilibrium=eq, load=load,
                                            force_basis=basis, W=design.reduced.W)
-            rf = run_scenario(sc, design, fine, limits)
+            rf = run_scenario(sc, design, fine, limits, s_star=shaped[sc.name].s_star)
             line += f", against 20 nonlinear substeps {1e3 * np.abs(res.y_t[:, :3] - rf.y_t[:, :3]).max():.4f} mm"
         print(line, flush=True)
 

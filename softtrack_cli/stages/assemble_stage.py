@@ -104,12 +104,10 @@ def build_from_mesh(ctx: StageContext, progress) -> MechanicalModel:
 
 def tangent_at_equilibrium(body, mech: MechanicalModel, config: PipelineConfig) -> MechanicalModel:
     """The linear model at the equilibrium under the pretension and gravity (method.md §10)."""
-    from ..fem.corotational import CorotationalBody, linearised_model, solve_equilibrium
+    from ..fem.corotational import linearised_model, solve_equilibrium
+    from .nonlinear_setup import nonlinear_body
 
-    mat = config.material
-    nonlinear = CorotationalBody.from_mesh(body, mech.free_dofs, young_modulus=mat.young_modulus,
-                                           poisson_ratio=mat.poisson_ratio, density=mat.density,
-                                           gravity=config.assemble.gravity)
+    nonlinear = nonlinear_body(config, body, mech)
     return linearised_model(nonlinear, mech, solve_equilibrium(nonlinear, mech.pretension))
 
 
