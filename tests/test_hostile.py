@@ -181,6 +181,7 @@ def test_a_trunk_refined_twentyfold_is_refused_before_meshing(tmp_path, capsys, 
 
     data = yaml.safe_load((CONFIGS / "trunk.yaml").read_text())
     data["mesh"]["trunk"]["refinement"] = 20
+    data["assemble"]["element"] = "P1"  # linear elements: the nodes are the vertices, counted exactly
     config = tmp_path / "t.yaml"
     config.write_text(yaml.safe_dump(data))
     monkeypatch.setattr(trunk, "trunk_geometry", lambda *a, **k: pytest.fail("meshed"))
