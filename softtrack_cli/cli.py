@@ -124,14 +124,15 @@ def tune_command(
 
 def register_stages() -> None:
     """Register one command per implemented stage, in pipeline order (``tune`` has its own
-    options: where the candidates run)."""
-    from .stages import STAGES
+    options: where the candidates run), from the stage list alone: a stage's module is imported
+    when its command runs, so ``softtrack --help`` imports none."""
+    from .stage_list import STAGE_HELP
 
-    for stage, runner in STAGES.items():
+    for stage, help_text in STAGE_HELP.items():
         if stage == "tune":
-            app.command("tune", help=runner.help)(tune_command)
+            app.command("tune", help=help_text)(tune_command)
         elif stage != "export":  # its own command below (formats, --allow-uncertified)
-            _register(stage, runner.help)
+            _register(stage, help_text)
 
 
 register_stages()

@@ -23,10 +23,10 @@ from typing import Any
 
 from .artifacts import artifact_path
 from .errors import ConfigError, InputError, SofttrackError, Terminated
+from .stage_list import PIPELINE
 from .stages import STAGES, StageFailed, run_stage
 
-ORDER = ("mesh", "assemble", "reduce", "bound", "tune", "synth-observer", "synth-controller", "simulate",
-         "certify", "export")
+ORDER = PIPELINE
 
 
 def stage_range(first: str | None, last: str | None) -> list[str]:

@@ -385,3 +385,26 @@ def test_ctrl_c_during_a_parallel_run_stops_every_stage_cleanly(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert [p.name for p in tmp_path.iterdir() if p.suffix == ".tmp" or p.name.startswith(".")] == []
+
+
+def test_help_imports_no_stage_and_lists_every_stage():
+    """`softtrack --help` builds its commands from softtrack_cli/stage_list.py alone: no stage
+    module (nor the numerics behind them) is imported, and every registered stage is listed."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.argv = ['softtrack', '--help']\n"
+        "from softtrack_cli.cli import main\n"
+        "try:\n    main()\nexcept SystemExit:\n    pass\n"
+        "heavy = sorted(m for m in sys.modules if m.startswith(('softtrack_cli.stages', 'softtrack_cli.config', "
+        "'scipy', 'h5py', 'cvxpy')))\n"
+        "print('HEAVY', heavy)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         env={**__import__("os").environ, "COLUMNS": "200"}).stdout
+    assert "HEAVY []" in out, out[-500:]
+    from softtrack_cli.stages import STAGES
+
+    for name in STAGES:
+        assert name in out

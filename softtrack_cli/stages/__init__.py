@@ -220,7 +220,12 @@ def _load_stages() -> None:
 
 
 def register(stage: Stage) -> Stage:
-    """Add a stage to the registry (the CLI registers one command per entry)."""
+    """Add a stage to the registry under a name of :data:`~softtrack_cli.stage_list.STAGE_HELP`
+    (the CLI's commands come from that list)."""
+    from ..stage_list import STAGE_HELP
+
+    if stage.name not in STAGE_HELP:
+        raise RuntimeError(f"stage {stage.name!r} is not in softtrack_cli/stage_list.py")
     STAGES[stage.name] = stage
     return stage
 

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..config import CombinationSpec, PipelineConfig
 from ..fem.types import MechanicalModel
+from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
 
 
@@ -384,7 +385,7 @@ def damping_shortfall(mat: Any, frequencies_hz: np.ndarray, damping_ratios: np.n
 register(
     Stage(
         name="assemble",
-        help="Linear FEM model (M, K, D, cables H, outputs C) and its sparse implicit-Euler descriptor form.",
+        help=STAGE_HELP["assemble"],
         sections=_sections,
         upstream=_upstream,
         input_files=_input_files,

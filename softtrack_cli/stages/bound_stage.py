@@ -10,6 +10,7 @@ import numpy as np
 
 from ..config import PipelineConfig
 from ..reduction.types import ReducedModel
+from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
 
 
@@ -170,7 +171,7 @@ def compute(ctx: StageContext) -> StageOutput:
 register(
     Stage(
         name="bound",
-        help="The modelling-error bound η, the workspace level c and the reachable tip workspace.",
+        help=STAGE_HELP["bound"],
         sections=lambda config: ("plant", "bound"),
         upstream=_upstream,
         input_files=lambda config, base: [],

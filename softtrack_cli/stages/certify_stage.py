@@ -20,6 +20,7 @@ import numpy as np
 from .. import __version__
 from ..config import PipelineConfig
 from ..errors import InputError
+from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
 
 
@@ -289,7 +290,7 @@ def outcome(artifact) -> str | None:
 register(
     Stage(
         name="certify",
-        help="ISS certificate (35) with its manifold, proved again, and the full-order loop's spectral radius on the robot.",
+        help=STAGE_HELP["certify"],
         sections=lambda config: ("plant", "certify", "simulate"),
         upstream=_upstream,
         input_files=lambda config, base: _trajectory_files(config, base),

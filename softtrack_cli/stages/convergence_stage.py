@@ -25,6 +25,7 @@ import numpy as np
 
 from ..config import MeshSection, PipelineConfig
 from ..errors import ArtifactError
+from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
 
 #: The config keys a report must share with the model it judges (assemble checks them).
@@ -214,8 +215,7 @@ def _input_files(config: PipelineConfig, base_dir: Path) -> list[Path]:
 register(
     Stage(
         name="convergence",
-        help="Convergence report: P1 and P2 on refined meshes, observed orders, Richardson estimates "
-        "(not part of `run`; assemble states the model's error against it).",
+        help=STAGE_HELP["convergence"],
         sections=lambda config: ("mesh", "material", "assemble", "convergence"),
         upstream=lambda config: (),
         input_files=_input_files,

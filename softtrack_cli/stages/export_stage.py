@@ -29,6 +29,7 @@ import numpy as np
 from .. import __version__
 from ..config import PipelineConfig
 from ..errors import SofttrackError
+from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
 
 #: File of the shaped references of the scenarios (``export.references``).
@@ -264,7 +265,7 @@ def run_export(config_path: Path, *, out_dir: Path | None, force: bool, reporter
 register(
     Stage(
         name="export",
-        help="The controller bundle (controller_bundle.json) and, with --format, C, MATLAB, SOFA or ROS 2 files.",
+        help=STAGE_HELP["export"],
         sections=lambda config: ("simulate", "export"),
         upstream=_upstream,
         input_files=lambda config, base: _trajectory_files(config, base),

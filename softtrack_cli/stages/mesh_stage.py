@@ -10,6 +10,7 @@ import numpy as np
 from ..config import MeshSection, PipelineConfig
 from ..errors import InputError
 from ..mesh.types import BodyMesh, Cable, Marker
+from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
 
 
@@ -459,7 +460,7 @@ def _report_attachment(reporter, attachment: dict[str, Any]) -> None:
 register(
     Stage(
         name="mesh",
-        help="Tetrahedral mesh of the body, with fixed nodes, cables and output markers.",
+        help=STAGE_HELP["mesh"],
         sections=lambda config: ("mesh",),
         upstream=lambda config: (),
         input_files=_input_files,

@@ -17,6 +17,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import DesignImpossibleError, SofttrackError
+from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
 
 
@@ -355,7 +356,7 @@ def compute(ctx: StageContext) -> StageOutput:
 register(
     Stage(
         name="reduce",
-        help="Model-order reduction of the large model, with the H2-error table (Table I analogue).",
+        help=STAGE_HELP["reduce"],
         sections=lambda config: ("reduce",),
         upstream=lambda config: ("assemble",),
         input_files=lambda config, base: [],

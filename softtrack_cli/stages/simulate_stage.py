@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..config import PipelineConfig
+from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
 
 
@@ -243,7 +244,7 @@ def _pct(v) -> str:
 register(
     Stage(
         name="simulate",
-        help="The designed controller on the full-order robot: scenarios, metrics.yaml and plots.",
+        help=STAGE_HELP["simulate"],
         sections=lambda config: ("plant", "simulate"),
         upstream=_upstream,
         input_files=lambda config, base: _trajectory_files(config, base),

@@ -18,6 +18,7 @@ import numpy as np
 from .. import __version__
 from ..artifacts import write_text_atomic
 from ..lmi.loop import LoopDesign
+from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, register
 
 
@@ -236,7 +237,7 @@ def _tuned(config) -> tuple[str, ...]:
 register(
     Stage(
         name="synth-observer",
-        help="Unknown-input PI observer by LMI (29), re-verified in float64.",
+        help=STAGE_HELP["synth-observer"],
         sections=lambda config: ("observer",),
         upstream=lambda config: ("reduce",) + _tuned(config),
         input_files=lambda config, base: [],
@@ -246,7 +247,7 @@ register(
 register(
     Stage(
         name="synth-controller",
-        help="Tracking controller by LMI (33'), re-verified in float64; writes gains.yaml.",
+        help=STAGE_HELP["synth-controller"],
         sections=lambda config: ("controller",),
         upstream=lambda config: ("reduce", "synth-observer") + _tuned(config),
         input_files=lambda config, base: [],

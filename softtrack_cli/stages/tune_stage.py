@@ -27,6 +27,7 @@ import numpy as np
 
 from ..config import PipelineConfig
 from ..errors import DesignImpossibleError, InputError
+from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
 
 #: Rows of the Pareto front printed by the stage (tune.yaml and tune.h5 keep them all).
@@ -522,7 +523,7 @@ def _summary(reporter, record: dict, result) -> None:
 register(
     Stage(
         name="tune",
-        help="Automatic design search: the fastest certified observer and controller keys (tune.yaml, Pareto front).",
+        help=STAGE_HELP["tune"],
         sections=lambda config: ("observer", "controller", "certify", "tune", "simulate"),
         upstream=lambda config: ("assemble", "reduce", "bound"),
         input_files=lambda config, base: _trajectory_files(config, base),
