@@ -783,6 +783,11 @@ class TuneSection(_Section):
         "robot", description="the chosen design is the certified one with the fastest push recovery on the robot's "
         "plant (then settling, worst over the models), or worst over every model (softtrack_cli/tune/pareto.py)",
     )
+    tracking_limit: PositiveFloat | None = Field(
+        tune_space.TRACKING_LIMIT,
+        description="the chosen design keeps the tip's RMS error to the wanted trajectories within this, % of their "
+        "size, on every model of the robot (the candidates that do come first); null: no limit",
+    )
     refined_model: float | None = Field(
         2.0, gt=1, le=4,
         description="when certify.other_models is empty: also check every candidate on this config's mesh refined by "

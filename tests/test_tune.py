@@ -239,3 +239,19 @@ def test_a_loop_that_holds_nothing_on_another_model_is_not_the_fastest():
     assert fragile.certified and holding.certified
     assert choose([fragile, holding], MODELS) is holding
     assert choose([fragile], MODELS) is fragile          # certified all the same, when alone
+
+
+def test_a_tracking_limit_prefers_the_fastest_candidate_that_tracks_on_every_model():
+    """With tune.tracking_limit the chosen candidate is the fastest among those whose worst
+    tracking RMS over the models is within the limit; without one that tracks, the limit only
+    reorders (the fastest overall is still chosen)."""
+    rng = random.Random(3)
+    evs = [evaluation(i, rng, certified=True) for i in range(40)]
+    tracking = lambda ev: objectives(ev, MODELS)[3]  # noqa: E731
+    limit = sorted(tracking(ev) for ev in evs)[len(evs) // 2]
+    chosen = choose(evs, MODELS, "robot", tracking_limit=limit)
+    assert tracking(chosen) <= limit
+    within = [ev for ev in evs if tracking(ev) <= limit]
+    assert chosen is choose(within, MODELS, "robot")
+    assert choose(evs, MODELS, "robot", tracking_limit=-1.0) is choose(evs, MODELS, "robot")
+    assert choose(evs, MODELS, "every-model", tracking_limit=limit) is choose(within, MODELS, "every-model")

@@ -86,6 +86,7 @@ def _space(config: PipelineConfig):
         base_controller=ControllerChoice(0.0, float(c.gain_bound), float(c.effort_penalty), float(c.condition_bound),
                                          float(c.reference_pole_factor) if decoupled else None),
         rounds=int(t.rounds), fastest_on=t.fastest_on, incumbents=int(t.incumbents),
+        tracking_limit=t.tracking_limit,
     )
 
 
@@ -289,7 +290,7 @@ def compute(ctx: StageContext) -> StageOutput:
                             progress=lambda msg, f: progress(msg, 0.08 + 0.85 * f))
         progress("the chosen design on the backward-Euler design model", 0.95)
         chosen, design_radius = _confirm(result, mech, h, scheme, reduced_full, config.certify,
-                                          config.tune.fastest_on)
+                                          config.tune.fastest_on, config.tune.tracking_limit)
     reasons = []
     if chosen is None:
         reasons = explain(result, reduced_radius=spectral_radius(reduced_full.A), eta=eta, workspace_level=c,
@@ -344,7 +345,7 @@ def _cpu(result) -> dict[str, float]:
             "checks_cpu_s": float(sum(ev.cpu_seconds for ev in result.evaluations))}
 
 
-def _confirm(result, mech, h, scheme, reduced_full, cert, fastest_on):
+def _confirm(result, mech, h, scheme, reduced_full, cert, fastest_on, tracking_limit=None):
     """The fastest certified candidate whose loop is also stable on the backward-Euler design
     model (ARPACK, as ``certify``), trying the certified ones in order; and the radii found."""
     from ..lmi.fullorder import full_order_spectral_radius
@@ -354,7 +355,7 @@ def _confirm(result, mech, h, scheme, reduced_full, cert, fastest_on):
 
     radii = {}
     certified = sorted((ev for ev in result.evaluations if ev.certified),
-                       key=lambda ev: fastest_key(ev, result.models, fastest_on))
+                       key=lambda ev: fastest_key(ev, result.models, fastest_on, tracking_limit))
     if not certified:
         return None, radii
     plant = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
@@ -400,7 +401,8 @@ def _record(result, chosen, design_radius, reasons, config, coverage) -> dict:
     models = result.models
     front = []
     on = config.tune.fastest_on
-    for i in sorted(result.front, key=lambda i: fastest_key(result.evaluations[i], models, on)):
+    for i in sorted(result.front, key=lambda i: fastest_key(result.evaluations[i], models, on,
+                                                            config.tune.tracking_limit)):
         ev = result.evaluations[i]
         front.append({"observer": ev.observer.keys(), "controller": ev.controller.keys(), **_figures(ev, models)})
     n_cert = sum(ev.certified for ev in result.evaluations)
@@ -413,7 +415,10 @@ def _record(result, chosen, design_radius, reasons, config, coverage) -> dict:
                              "the smallest worst point-to-point settling over the models, then the smallest worst push "
                              "recovery on the other models, then the smallest largest spectral radius",
                     "every-model": "among the certified candidates: the smallest push recovery worst over every model, "
-                                   "then the smallest worst settling, then the smallest largest spectral radius"}[on],
+                                   "then the smallest worst settling, then the smallest largest spectral radius"}[on]
+                   + ("" if config.tune.tracking_limit is None else
+                      f"; the candidates that recover the push and settle on every model and keep the tip within "
+                      f"{config.tune.tracking_limit:g} % RMS of the wanted trajectories there come first"),
         "reasons": [{"condition": x.condition, "nearest": x.nearest, "relax": x.relax} for x in reasons],
         "models": list(models),
         "candidates": len(result.evaluations), "certified": int(n_cert),

@@ -63,6 +63,13 @@ REFINEMENT_ROUNDS = 2
 INCUMBENTS = 2
 #: Decay rates stay inside (DECAY_RATE_FLOOR, DECAY_RATE_CEILING) during refinement: α → 0
 #: is a loop on the unit circle, α → 1 a deadbeat one that no gain bound allows.
+#: The tip's RMS error to the wanted trajectories, % of their size, worst over the models of the
+#: robot, within which a candidate is preferred: the feedforward is the design model's, so on a
+#: finer mesh or another material the feedback makes up the difference. On the P2 trunk the
+#: fastest push on the robot (0.40 s, α_c 0.15) left the 0.5 Hz sine 6.9 % off on the finer mesh;
+#: α_c 0.4 keeps every model within 4.3 % for a push of 0.48 s.
+TRACKING_LIMIT = 5.0
+
 DECAY_RATE_FLOOR = 0.01
 DECAY_RATE_CEILING = 0.95
 
@@ -137,6 +144,9 @@ class SearchSpace:
         What the incumbent and the answer are fastest on (softtrack_cli/tune/pareto.py).
     incumbents : int
         Places refined per round (:data:`INCUMBENTS`).
+    tracking_limit : float or None
+        Tip RMS error to the wanted trajectories (% of their size, worst over the models) a
+        candidate must keep to be preferred (:data:`TRACKING_LIMIT`); None: no limit.
     """
 
     observer_decay_rates: tuple[float, ...]
@@ -152,6 +162,7 @@ class SearchSpace:
     rounds: int = REFINEMENT_ROUNDS
     fastest_on: str = "robot"
     incumbents: int = INCUMBENTS
+    tracking_limit: float | None = TRACKING_LIMIT
 
     def coarse(self) -> tuple[list[ObserverChoice], list[ControllerChoice]]:
         """The coarse grid's observers and controllers (every pair is a candidate)."""
