@@ -94,6 +94,7 @@ def main() -> None:
     print(f"\nverdict: {cert['verdict']}; manifold {cert['iss']['percent_of_workspace']:.3g} % of c; "
           f"robot loop ρ = {cert['full_order']['accurate_plant']['spectral_radius']:.5f}")
     print("\nscenario            size (mm)  tip−wanted (mm)   % of size  ref−wanted (mm)  tip−ref (mm)  settling (s)  overshoot  push (s)")
+    fmt = lambda v, k=1e3: "—" if v is None else f"{k * v:.3g}"  # noqa: E731
     for name, entry in metrics.items():
         cl = entry["closed_loop"]
         amp = entry.get("amplitude")
@@ -101,29 +102,34 @@ def main() -> None:
         settle = [cl["axes"][a]["settling_time"] for a in tip if cl["axes"][a]["settling_time"] is not None]
         over = [cl["axes"][a]["overshoot"] for a in tip if cl["axes"][a]["overshoot"] is not None]
         push = cl.get("push") or {}
-        fmt = lambda v, k=1e3: "—" if v is None else f"{k * v:.3g}"  # noqa: E731
-        print(f"{name:<18} {fmt(amp):>10} {fmt(cl.get('tip_rms_error')):>16} "
-              f"{('—' if not amp or cl.get('tip_rms_error') is None else f'{100 * cl['tip_rms_error'] / amp:.3g} %'):>11} "
-              f"{fmt(cl.get('reference_rms_error')):>16} {fmt(cl.get('tip_rms_error_reference')):>13} "
-              f"{('—' if not settle or entry['kind'] == 'push' else f'{max(settle):.2f}'):>13} "
-              f"{('—' if not over or entry['kind'] == 'push' else f'{100 * max(over):.1f} %'):>10} "
-              f"{('—' if not push else (f'{push['recovery_time']:.2f}' if push.get('recovered') else 'no')):>9}")
+        rms = cl.get("tip_rms_error")
+        percent = "—" if not amp or rms is None else "%.3g %%" % (100 * rms / amp)
+        settling = "—" if not settle or entry["kind"] == "push" else "%.2f" % max(settle)
+        overshoot = "—" if not over or entry["kind"] == "push" else "%.1f %%" % (100 * max(over))
+        recovery = "—" if not push else ("%.2f" % push["recovery_time"] if push.get("recovered") else "no")
+        print(f"{name:<18} {fmt(amp):>10} {fmt(rms):>16} {percent:>11} {fmt(cl.get('reference_rms_error')):>16} "
+              f"{fmt(cl.get('tip_rms_error_reference')):>13} {settling:>13} {overshoot:>10} {recovery:>9}")
     for name, om in (cert.get("other_models") or {}).items():
-        print(f"\nother model {name!r}: {om['dofs']} DOFs, f1 {om['frequencies_hz'][0] if om['frequencies_hz'] else float('nan'):.3f} Hz, "
-              f"loop ρ = {om['spectral_radius']:.5f} ({'stable' if om['stable'] else 'UNSTABLE'})")
+        f1 = om["frequencies_hz"][0] if om["frequencies_hz"] else float("nan")
+        state = "stable" if om["stable"] else "UNSTABLE"
+        print(f"\nother model {name!r}: {om['dofs']} DOFs, f1 {f1:.3f} Hz, loop ρ = {om['spectral_radius']:.5f} ({state})")
         for sc_name, v in om["scenarios"].items():
             rms = v.get("tip_rms_error")
             amp = v.get("amplitude")
-            print(f"  {sc_name:<18} tip RMS {'—' if rms is None else f'{1e3 * rms:.3g} mm'}"
-                  f"{'' if not amp or rms is None else f' ({100 * rms / amp:.3g} %)'}"
-                  f"{'' if v.get('settling_time') is None else f', settling {v['settling_time']:.2f} s'}"
-                  f"{'' if v.get('push_recovery_time') is None else f', push recovered in {v['push_recovery_time']:.2f} s'}")
+            text = "—" if rms is None else "%.3g mm" % (1e3 * rms)
+            if amp and rms is not None:
+                text += " (%.3g %%)" % (100 * rms / amp)
+            if v.get("settling_time") is not None:
+                text += ", settling %.2f s" % v["settling_time"]
+            if v.get("push_recovery_time") is not None:
+                text += ", push recovered in %.2f s" % v["push_recovery_time"]
+            print(f"  {sc_name:<18} tip RMS {text}")
     with thread_limits():
         sweep = sine_sweep(out, config, args.f_max)
     print("\nsine sweep on the robot's exact plant (RMS % of the amplitude):")
     best = None
     for f, rms, note in sweep:
-        print(f"  {f:5.2f} Hz: {'—' if rms is None else f'{rms:.3g} %'} {note}")
+        print(f"  {f:5.2f} Hz: {'—' if rms is None else '%.3g %%' % rms} {note}")
         if rms is not None and rms < 5.0:
             best = f
     print(f"fastest sine tracked with RMS < 5 %: {best if best is not None else 'none'} Hz")
