@@ -978,6 +978,18 @@ class SimulateSection(_Section):
     limits, anti-windup and the open-loop inverse-model baseline."""
 
     plant: Literal["accurate", "backward-euler"] = Field("accurate", description="full-order plant: accurate (default) or the design model")
+    nonlinear: bool = Field(
+        False,
+        description="also run every scenario and trajectory on the nonlinear robot: the corotational full-order plant "
+        "from the mesh, at its equilibrium under the pretension and gravity (method.md §10); its metrics and curves "
+        "beside the linear plant's. The certificate covers the linear plant only. Needs assemble.source: mesh",
+    )
+    nonlinear_substeps: int | None = Field(
+        None, ge=1, le=1000,
+        description="generalised-α substeps per period of the nonlinear plant (ρ∞ of the plant section); "
+        "null: simulate/nonlinear_plant.py DEFAULT_NONLINEAR_SUBSTEPS (5: its integrator error is 0.1 % of the motion "
+        "on the trunk, method.md §10)",
+    )
     fast: bool = Field(
         True, description="run the same plant from rest by convolution with its sampled impulse responses (exact to impulse_tol)"
     )
@@ -1012,6 +1024,8 @@ class SimulateSection(_Section):
         builtin = {"point-to-point", "push", "sinusoid", "beyond-workspace"} & set(names)
         if builtin:
             raise ValueError(f"trajectory name {sorted(builtin)[0]!r} is a built-in scenario's")
+        if self.nonlinear_substeps is not None and not self.nonlinear:
+            raise ValueError("'nonlinear_substeps' is for the nonlinear plant: set nonlinear: true, or leave it out")
         return self
 
 

@@ -267,15 +267,18 @@ WANTED_STYLE = dict(color="k", lw=2.4, alpha=0.55, label="wanted")
 REFERENCE_STYLE = dict(color="tab:red", lw=1.3, ls="--", label="reference model")
 TIP_STYLE = dict(color="tab:blue", lw=1.1, label="robot (closed loop)")
 OPEN_LOOP_STYLE = dict(color="tab:green", lw=1.0, ls=":", label="open loop")
+#: The same loop on the nonlinear (corotational) plant (simulate.nonlinear).
+NONLINEAR_STYLE = dict(color="tab:orange", lw=1.3, ls="-.", label="nonlinear robot (corotational)")
 
 
 def plot_scenario(path: Path, result, baseline, wanted: np.ndarray, names, cable_names, limits,
-                  plane: Sequence[str] | None = None) -> Path:
+                  plane: Sequence[str] | None = None, nonlinear=None) -> Path:
     """One scenario in the style of the paper's Fig. 7–9: the wanted trajectory (black), the
     reference model's output (red) and the robot's tip (blue) per tracked output (mm), the
     open-loop baseline dotted, and the cable tensions. With exact shaping the red curve lies on
     the black one. ``plane``: two tracked outputs drawn against each other in one more panel
-    (a circle or a figure-8 in the x–y plane)."""
+    (a circle or a figure-8 in the x–y plane). ``nonlinear``: the same loop's run on the
+    nonlinear plant, drawn orange dash-dotted (its tensions too, thin and dash-dotted)."""
     axes_idx = [i for i, n in enumerate(names)]
     extra = 1 if plane else 0
     fig = _new_figure((7, 2.0 * (len(axes_idx) + 1) + 3.2 * extra))
@@ -284,11 +287,15 @@ def plot_scenario(path: Path, result, baseline, wanted: np.ndarray, names, cable
     axs = [fig.add_subplot(grid[0])]
     axs += [fig.add_subplot(grid[k], sharex=axs[0]) for k in range(1, len(axes_idx) + 1)]
     t = result.t
+    # beside the nonlinear robot, the blue curve is the linear plant's
+    tip_style = TIP_STYLE if nonlinear is None else dict(TIP_STYLE, label="linear robot (closed loop)")
     for ax, i in zip(axs, axes_idx):
         ax.plot(t[: len(wanted)], 1e3 * wanted[:, i], **WANTED_STYLE)
         if result.y_ref is not None:
             ax.plot(t, 1e3 * result.y_ref[:, i], **REFERENCE_STYLE)
-        ax.plot(t, 1e3 * result.y_t[:, i], **TIP_STYLE)
+        ax.plot(t, 1e3 * result.y_t[:, i], **tip_style)
+        if nonlinear is not None:
+            ax.plot(nonlinear.t, 1e3 * nonlinear.y_t[:, i], **NONLINEAR_STYLE)
         if baseline is not None:
             ax.plot(baseline.t, 1e3 * baseline.y_t[:, i], **OPEN_LOOP_STYLE)
         ax.set_ylabel(f"{names[i]} (mm)")
@@ -297,7 +304,10 @@ def plot_scenario(path: Path, result, baseline, wanted: np.ndarray, names, cable
     ax = axs[len(axes_idx)]
     tension = np.asarray(result.tension)
     for j in range(tension.shape[1]):
-        ax.plot(t[: tension.shape[0]], tension[:, j], lw=1, label=cable_names[j])
+        line, = ax.plot(t[: tension.shape[0]], tension[:, j], lw=1, label=cable_names[j])
+        if nonlinear is not None:
+            nt = np.asarray(nonlinear.tension)
+            ax.plot(nonlinear.t[: nt.shape[0]], nt[:, j], lw=0.8, ls="-.", color=line.get_color())
     ax.axhline(float(np.max(limits.tension_max)), color="k", ls=":", lw=0.8)
     ax.axhline(float(np.min(limits.tension_min)), color="k", ls=":", lw=0.8)
     ax.set_ylabel("tension (N)")
@@ -310,7 +320,9 @@ def plot_scenario(path: Path, result, baseline, wanted: np.ndarray, names, cable
         ax.plot(1e3 * wanted[:, a], 1e3 * wanted[:, b], **WANTED_STYLE)
         if result.y_ref is not None:
             ax.plot(1e3 * result.y_ref[:, a], 1e3 * result.y_ref[:, b], **REFERENCE_STYLE)
-        ax.plot(1e3 * result.y_t[:, a], 1e3 * result.y_t[:, b], **TIP_STYLE)
+        ax.plot(1e3 * result.y_t[:, a], 1e3 * result.y_t[:, b], **tip_style)
+        if nonlinear is not None:
+            ax.plot(1e3 * nonlinear.y_t[:, a], 1e3 * nonlinear.y_t[:, b], **NONLINEAR_STYLE)
         ax.set_xlabel(f"{plane[0]} (mm)")
         ax.set_ylabel(f"{plane[1]} (mm)")
         ax.set_aspect("equal", adjustable="datalim")

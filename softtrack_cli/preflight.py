@@ -18,7 +18,9 @@ the reduced order, and so:
   cannot be reached; a sine at or above the Nyquist frequency cannot be sampled;
 - **the sampling period**: ``assemble.h`` far above the time a stress wave takes to cross the
   body samples no dynamics (:data:`MAX_PERIOD_WAVE_TRANSITS`), and one so small that a bound
-  trajectory takes millions of samples cannot be computed.
+  trajectory takes millions of samples cannot be computed;
+- **the nonlinear robot**: ``simulate.nonlinear`` needs the mesh (the corotational plant has
+  no geometry to rotate in a model from matrix files).
 
 Each refusal names the key to change; all of them are reported at once (exit 2).
 """
@@ -137,6 +139,12 @@ def refusals(config: PipelineConfig) -> list[Refusal]:
         if tr.kind == "sine" and tr.frequency >= nyq:
             out.append(Refusal(f"simulate -> trajectories -> [{i}] ({tr.name}) -> frequency",
                                f"{tr.frequency:g} Hz is not below the Nyquist frequency {nyq:g} Hz"))
+    if sim.nonlinear:
+        from .stages.nonlinear_setup import not_covered
+
+        reason = not_covered(config)
+        if reason is not None:
+            out.append(Refusal("simulate -> nonlinear", reason))
     return out
 
 

@@ -21,7 +21,8 @@ output ``y*_k`` (samples ``t_k = k h``), per axis:
   - ``overshoot``: ``max (y − w) sign(Δ_axis) / |Δ_axis|`` from the move's start (≥ 0), for
     the axes that move (``|Δ_axis| > MOVING_AXIS_RTOL |Δ|``), the largest over segments;
 
-- per cable: the fraction of the samples at a tension limit;
+- per cable: the fraction of the samples at a tension limit, and the peak tension
+  ``max_k λ_k`` (N);
 - the manifold: ``max_k ‖x_r,k‖²`` against a given radius² (the certified invariant manifold
   (41), in the reduced model's coordinates);
 - a push: the largest tip deviation ``‖y_tip − w_tip‖`` from the push start, and the
@@ -30,7 +31,9 @@ output ``y*_k`` (samples ``t_k = k h``), per axis:
   ``tip_rms_error = sqrt(mean_k ‖y_tip,k − w_tip,k‖²)`` against the wanted trajectory, and the
   same for the reference model's output against the wanted one (``reference_rms_error``, the
   lag of the reference) and for the tip against the reference output (``tip_rms_error_
-  reference``: how far the loop trails its own reference).
+  reference``: how far the loop trails its own reference); and the tip's reach
+  ``max_k ‖y_tip,k‖`` over the whole run, its largest distance from the equilibrium (beyond
+  the workspace: how far the robot got).
 """
 
 from __future__ import annotations
@@ -92,6 +95,8 @@ class ScenarioMetrics:
     axes : tuple of AxisMetrics
     saturation_fraction : (m,) tuple of float
         Fraction of the samples at ``λ_min`` or ``λ_max``, per cable.
+    peak_tension : (m,) tuple of float, N
+        ``max_k λ_k`` per cable (empty for a run without inputs).
     max_abs_u : float, N
         Largest applied ``|u|``.
     max_reduced_state_sq : float or None
@@ -106,6 +111,8 @@ class ScenarioMetrics:
         From the judged start on (module docstring); None without tip rows.
     judged_from : float, s
         Where those RMS errors start.
+    tip_reach : float or None, m
+        ``max_k ‖y_tip,k‖`` over the run; None without tip rows.
     """
 
     axes: tuple[AxisMetrics, ...]
@@ -120,6 +127,8 @@ class ScenarioMetrics:
     reference_rms_error: float | None = None
     tip_rms_error_reference: float | None = None
     judged_from: float = 0.0
+    peak_tension: tuple[float, ...] = ()
+    tip_reach: float | None = None
 
     def axis(self, name: str) -> AxisMetrics:
         """The metrics of one output by name."""
@@ -133,6 +142,7 @@ class ScenarioMetrics:
         out = asdict(self)
         out["axes"] = {a["name"]: {k: v for k, v in a.items() if k != "name"} for a in out["axes"]}
         out["saturation_fraction"] = list(self.saturation_fraction)
+        out["peak_tension"] = list(self.peak_tension)
         return out
 
 
@@ -268,8 +278,9 @@ def scenario_metrics(
                                 settling_time=settle, overshoot=max(ov) if ov else None))
     tip_rows = [i for i, n in enumerate(names) if n.startswith(f"{tip_marker}.")]
     k0 = int(max(0, min(judged_from, W.shape[0] - 1)))
-    tip_rms = ref_rms = tip_ref_rms = None
+    tip_rms = ref_rms = tip_ref_rms = reach = None
     if tip_rows:
+        reach = float(np.max(np.linalg.norm(Y[:, tip_rows], axis=1)))
         def _rms(D):
             return float(np.sqrt(np.mean(np.sum(D[k0:, tip_rows] ** 2, axis=1))))
         tip_rms = _rms(E)
@@ -295,4 +306,6 @@ def scenario_metrics(
                            within_manifold=within, push=pm,
                            finite=bool(np.all(np.isfinite(Y))), tip_rms_error=tip_rms,
                            reference_rms_error=ref_rms, tip_rms_error_reference=tip_ref_rms,
-                           judged_from=k0 * h)
+                           judged_from=k0 * h,
+                           peak_tension=tuple(float(x) for x in np.max(result.tension, axis=0)) if result.tension.size else (),
+                           tip_reach=reach)

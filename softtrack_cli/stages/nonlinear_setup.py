@@ -13,26 +13,35 @@ from ..config import PipelineConfig
 from ..errors import ConfigError
 from ..fem.types import MechanicalModel
 
-#: The plant kinds a config may name (``bound.plant``, ``simulate.plants``).
+#: The name of the nonlinear plant (``simulate.nonlinear``; ``plant.kind`` of
+#: :class:`~softtrack_cli.simulate.nonlinear_plant.CorotationalPlant`).
 NONLINEAR = "corotational"
+
+
+def not_covered(config: PipelineConfig) -> str | None:
+    """Why the nonlinear plant does not cover the config's robot, or None when it does.
+
+    The corotational plant needs the mesh (its elements, cables and markers): a model from
+    matrix files has no geometry to rotate.
+    """
+    if config.assemble.source != "mesh":
+        return ("the corotational plant needs the robot's mesh (its elements, cables and markers); "
+                "assemble.source 'files' brings matrices only: use the accurate linear plant")
+    return None
 
 
 def covered(config: PipelineConfig, where: str) -> None:
     """Refuse, with the reason, a config whose robot the nonlinear plant does not cover.
 
-    The corotational plant needs the mesh (its elements, cables and markers): a model from
-    matrix files has no geometry to rotate.
-
     Raises
     ------
     ConfigError
-        Located at ``where`` (the key that asked for the nonlinear plant).
+        Located at ``where`` (the key that asked for the nonlinear plant), with
+        :func:`not_covered`'s reason.
     """
-    if config.assemble.source != "mesh":
-        raise ConfigError(
-            f"[{where}] the corotational plant needs the robot's mesh (its elements, cables and markers); "
-            "assemble.source 'files' brings matrices only: use the accurate linear plant"
-        )
+    reason = not_covered(config)
+    if reason is not None:
+        raise ConfigError(f"[{where}] {reason}")
 
 
 def density(config: PipelineConfig, mesh) -> float:
@@ -64,3 +73,49 @@ def nonlinear_body(config: PipelineConfig, mesh, mech: MechanicalModel):
     return CorotationalBody.from_mesh(mesh, mech.free_dofs, young_modulus=mat.young_modulus,
                                       poisson_ratio=mat.poisson_ratio, density=density(config, mesh),
                                       gravity=config.assemble.gravity, element=config.assemble.element)
+
+
+def nonlinear_plant(config: PipelineConfig, mesh, mech: MechanicalModel, h: float, *, where: str, load=None,
+                    force_basis=None, W=None):
+    """The config's robot as the corotational plant, built once for every run of a stage.
+
+    The same mesh, material, free DOFs, mass, Rayleigh coefficients, pretension, output rows,
+    load matrix and force basis as the linear plant of ``mech``; ``plant.rho_inf`` of the
+    config; ``simulate.nonlinear_substeps`` substeps (default
+    :data:`~softtrack_cli.simulate.nonlinear_plant.DEFAULT_NONLINEAR_SUBSTEPS`). It starts at
+    the equilibrium under the pretension and gravity, found by Newton from ``mech.equilibrium``.
+
+    Parameters
+    ----------
+    config : PipelineConfig
+    mesh : BodyMesh
+    mech : MechanicalModel
+    h : float, s
+    where : str
+        The key that asked for the plant (the located errors name it).
+    load : (n, 3) sparse or None
+    force_basis : (3, q) float or None
+    W : (2n, r) float or None
+
+    Returns
+    -------
+    CorotationalPlant
+
+    Raises
+    ------
+    ConfigError
+        The robot has no mesh (:func:`covered`).
+    NumericalError
+        No equilibrium under the pretension and gravity (exit 3), located at ``where``.
+    """
+    from ..errors import NumericalError
+    from ..simulate.nonlinear_plant import CorotationalPlant
+
+    covered(config, where)
+    body = nonlinear_body(config, mesh, mech)
+    try:
+        return CorotationalPlant.build(body, mech, h, substeps=config.simulate.nonlinear_substeps,
+                                       rho_inf=config.plant.rho_inf, load=load, force_basis=force_basis, W=W)
+    except NumericalError as exc:
+        raise NumericalError(f"[{where}] the nonlinear plant has no equilibrium under the pretension "
+                             f"and gravity: {exc}") from None

@@ -1,12 +1,15 @@
 """Stage ``simulate``: the designed loop on the full-order robot (method.md §8, Section VI-G).
 
 Every scenario of the config runs on the accurate full-order plant (or the backward-Euler
-design model, as an option), never on the reduced model. Writes ``simulation.h5`` (every
-signal of every scenario), ``metrics.yaml`` and one figure per scenario.
+design model, as an option), never on the reduced model; with ``simulate.nonlinear`` also on
+the nonlinear robot, the corotational full-order plant (method.md §10), built once from the
+mesh. Writes ``simulation.h5`` (every signal of every scenario, on each plant),
+``metrics.yaml`` and one figure per scenario.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +32,8 @@ def _trajectory_files(config: PipelineConfig, base_dir: Path) -> list[Path]:
 
 def _upstream(config: PipelineConfig) -> tuple[str, ...]:
     base = ("assemble", "reduce", "synth-observer", "synth-controller")
-    return base + (("bound",) if _continues_bound(config) else ())
+    mesh = ("mesh",) if config.simulate.nonlinear else ()  # the corotational plant's elements
+    return base + (("bound",) if _continues_bound(config) else ()) + mesh
 
 
 def _continues_bound(config: PipelineConfig) -> bool:
@@ -51,6 +55,10 @@ def compute(ctx: StageContext) -> StageOutput:
     from .scenario_setup import shaped_scenarios
 
     cfg, plant_cfg = ctx.config.simulate, ctx.config.plant
+    if cfg.nonlinear:
+        from .nonlinear_setup import covered
+
+        covered(ctx.config, "simulate -> nonlinear")  # before any work
     mech, h, scheme = mechanical_from_artifact(ctx.inputs["assemble"])
     design = loop_from_artifacts(ctx.inputs["reduce"], ctx.inputs["synth-observer"], ctx.inputs["synth-controller"])
     if cfg.feedforward and design.feedforward is None:
@@ -65,6 +73,7 @@ def compute(ctx: StageContext) -> StageOutput:
     except (InputError, KeyError, ValueError) as exc:
         raise config_error("simulate -> marker", str(exc)) from None
     limits = ActuatorLimits.from_mechanical(mech)
+    timings: dict[str, float] = {}
     with ctx.reporter.progress("simulate") as progress:
         progress("building the plant", 0.02)
         G = static_gain(mech)
@@ -94,15 +103,28 @@ def compute(ctx: StageContext) -> StageOutput:
                                                         progress=lambda msg, f: progress(msg, 0.05 + 0.25 * f))
             finally:
                 full.close()
+        nonlinear = None
+        if cfg.nonlinear:
+            from .mesh_stage import body_from_artifact
+            from .nonlinear_setup import nonlinear_plant
+
+            progress("the nonlinear plant: its equilibrium", 0.3)
+            t0 = time.perf_counter()
+            nonlinear = nonlinear_plant(ctx.config, body_from_artifact(ctx.inputs["mesh"]), mech, h,
+                                        where="simulate -> nonlinear", load=load, force_basis=basis,
+                                        W=design.reduced.W)
+            timings["nonlinear_build_s"] = time.perf_counter() - t0
+        loop_options = dict(feedforward=feedforward, anti_windup=cfg.anti_windup,
+                            back_calculation_gain=cfg.back_calculation_gain,
+                            noise_std=cfg.noise_std if cfg.noise_std > 0 else None, seed=cfg.seed)
         results: dict[str, Any] = {}
         metrics: dict[str, Any] = {}
         series: dict[str, Any] = {}
         for i, item in enumerate(shaped):
             sc = item.scenario
-            progress(sc.name, 0.3 + 0.6 * i / len(scenarios))
-            res = run_scenario(sc, design, plant, limits, s_star=item.s_star, feedforward=feedforward,
-                               anti_windup=cfg.anti_windup, back_calculation_gain=cfg.back_calculation_gain,
-                               noise_std=cfg.noise_std if cfg.noise_std > 0 else None, seed=cfg.seed)
+            at = 0.3 + 0.6 * i / len(scenarios)
+            progress(sc.name, at)
+            res = run_scenario(sc, design, plant, limits, s_star=item.s_star, **loop_options)
             m = scenario_metrics(res, sc.wanted, names, push=sc.push, manifold_radius_sq=cfg.manifold_radius_sq,
                                  judged_from=sc.start)
             entry = {"closed_loop": m.to_dict(), "amplitude": sc.amplitude, "kind": sc.kind,
@@ -114,14 +136,25 @@ def compute(ctx: StageContext) -> StageOutput:
                          "s_bound": None if item.shaped.bound is None else float(item.shaped.bound)},
                      "warning": item.warning, "info": sc.info}
             series[sc.name] = {"closed_loop": _signals(res, sc.wanted)}
+            res_nl = None
+            if nonlinear is not None:
+                res_nl = _run_nonlinear(sc, item.s_star, design, nonlinear, limits, loop_options, timings,
+                                        lambda msg, f, at=at: progress(f"{sc.name} on the nonlinear plant",
+                                                                       at + 0.6 * f / len(scenarios)))
+                m_nl = scenario_metrics(res_nl, sc.wanted, names, push=sc.push,
+                                        manifold_radius_sq=cfg.manifold_radius_sq, judged_from=sc.start)
+                entry["nonlinear"] = m_nl.to_dict()
+                entry["nonlinear_solver"] = nonlinear.stepper.stats.as_dict()
+                entry["nonlinear_vs_linear"] = _tip_difference(res, res_nl, names, cfg.marker)
+                series[sc.name]["nonlinear"] = _signals(res_nl, sc.wanted)
             if cfg.open_loop_baseline:
                 base = run_baseline(sc, plant, limits, G)
                 mb = scenario_metrics(base, sc.wanted, names, push=sc.push, judged_from=sc.start)
                 entry["open_loop"] = mb.to_dict()
                 series[sc.name]["open_loop"] = _signals(base, sc.wanted)
-                results[sc.name] = (res, base, sc)
+                results[sc.name] = (res, base, sc, res_nl)
             else:
-                results[sc.name] = (res, None, sc)
+                results[sc.name] = (res, None, sc, res_nl)
             metrics[sc.name] = entry
         if plant is full:
             full.close()
@@ -132,11 +165,11 @@ def compute(ctx: StageContext) -> StageOutput:
         from ..plots import plot_scenario
         from ..artifacts import write_text_atomic
 
-        for name, (res, base, sc) in results.items():
+        for name, (res, base, sc, res_nl) in results.items():
             axes = sc.info.get("axes") or []
             plane = axes if len(axes) == 2 else None
             plot_scenario(ctx.out_dir / f"simulate_{name}.png", res, base, sc.wanted, names, mech.cable_names, limits,
-                          plane=plane)
+                          plane=plane, nonlinear=res_nl)
         path = ctx.out_dir / "metrics.yaml"
         write_text_atomic(path, yaml.safe_dump(_plain(metrics), sort_keys=False))
         return path
@@ -147,6 +180,14 @@ def compute(ctx: StageContext) -> StageOutput:
             f"(full order, {2 * mech.n} states), tension limits on, {design.reference_kind} reference, "
             f"feedforward {'on' if feedforward else 'off'}, anti-windup {cfg.anti_windup}"
         )
+        if nonlinear is not None:
+            reporter.info(
+                f"simulate: and on the nonlinear robot: the corotational plant ({ctx.config.assemble.element} elements, "
+                f"{2 * mech.n} states, generalised-α ρ∞ = {plant_cfg.rho_inf:g}, {nonlinear.stepper.substeps} substeps, "
+                f"modified Newton), from its equilibrium under the pretension"
+                + (" and gravity" if ctx.config.assemble.gravity is not None else "")
+                + "; the certificate covers the linear plant only"
+            )
         for item in shaped:
             if item.warning:
                 reporter.warn(f"simulate: {item.warning} (allowed: it runs saturated, and the certificate does not cover it)")
@@ -162,12 +203,21 @@ def compute(ctx: StageContext) -> StageOutput:
         for name, entry in metrics.items():
             cl = entry["closed_loop"]
             ol_axes = entry.get("open_loop", {}).get("axes", {})
+            nl_axes = entry.get("nonlinear", {}).get("axes", {})
             for axis, ax in cl["axes"].items():
                 if not str(axis).startswith(cfg.marker + "."):
                     continue
-                rows.append([name, axis, _mm(ax["rms_error"]), _mm(ax["steady_state_error"]),
-                             _s(ax["settling_time"]), _pct(ax["overshoot"]), _mm(ol_axes.get(axis, {}).get("rms_error"))])
-        reporter.table("closed loop on the full-order plant", ["scenario", "axis", "RMS (mm)", "steady (mm)", "settling (s)", "overshoot", "open-loop RMS (mm)"], rows)
+                row = [name, axis, _mm(ax["rms_error"]), _mm(ax["steady_state_error"]),
+                       _s(ax["settling_time"]), _pct(ax["overshoot"])]
+                if nonlinear is not None:
+                    nl = nl_axes.get(axis, {})
+                    row += [_mm(nl.get("rms_error")), _mm(nl.get("steady_state_error")), _s(nl.get("settling_time"))]
+                rows.append(row + [_mm(ol_axes.get(axis, {}).get("rms_error"))])
+        columns = ["scenario", "axis", "RMS (mm)", "steady (mm)", "settling (s)", "overshoot"]
+        if nonlinear is not None:
+            columns += ["nonlinear RMS (mm)", "nonlinear steady (mm)", "nonlinear settling (s)"]
+        title = "closed loop on the full-order plant" + (" (linear, then nonlinear)" if nonlinear is not None else "")
+        reporter.table(title, columns + ["open-loop RMS (mm)"], rows)
         track = []
         for name, entry in metrics.items():
             cl = entry["closed_loop"]
@@ -175,18 +225,37 @@ def compute(ctx: StageContext) -> StageOutput:
             if cl.get("tip_rms_error") is None:
                 continue
             pct = (lambda v: "—" if v is None or not amp else f"{100 * v / amp:.3g} %")
-            track.append([name, _mm(amp), _mm(cl["tip_rms_error"]), pct(cl["tip_rms_error"]),
-                          _mm(cl.get("reference_rms_error")), _mm(cl.get("tip_rms_error_reference"))])
+            row = [name, _mm(amp), _mm(cl["tip_rms_error"]), pct(cl["tip_rms_error"])]
+            if nonlinear is not None:
+                nl = entry["nonlinear"]
+                row += [_mm(nl["tip_rms_error"]), pct(nl["tip_rms_error"])]
+            track.append(row + [_mm(cl.get("reference_rms_error")), _mm(cl.get("tip_rms_error_reference"))])
+        columns = ["scenario", "size (mm)", "tip − wanted (mm)", "of the size"]
+        if nonlinear is not None:
+            columns += ["nonlinear tip − wanted (mm)", "nonlinear, of the size"]
         reporter.table("the tip on the wanted trajectory (RMS from the trajectory's start)",
-                       ["scenario", "size (mm)", "tip − wanted (mm)", "of the size", "reference − wanted (mm)",
-                        "tip − reference (mm)"], track)
+                       columns + ["reference − wanted (mm)", "tip − reference (mm)"], track)
         for name, entry in metrics.items():
-            push = entry["closed_loop"].get("push")
-            if push:
+            for plant_name, key in (("", "closed_loop"), ("nonlinear robot: ", "nonlinear")):
+                push = entry.get(key, {}).get("push")
+                if push:
+                    reporter.info(
+                        f"simulate: {name}: {plant_name}push peak {1e3 * push['peak_deviation']:.2f} mm, "
+                        f"recovered {'in %.2f s' % push['recovery_time'] if push['recovered'] else 'NOT'} "
+                        f"(to {1e3 * push['recovery_tolerance']:.3f} mm)"
+                    )
+            if "nonlinear" in entry:
+                nl, cl, cmp, newton = entry["nonlinear"], entry["closed_loop"], entry["nonlinear_vs_linear"], \
+                    entry["nonlinear_solver"]
                 reporter.info(
-                    f"simulate: {name}: push peak {1e3 * push['peak_deviation']:.2f} mm, "
-                    f"recovered {'in %.2f s' % push['recovery_time'] if push['recovered'] else 'NOT'} "
-                    f"(to {1e3 * push['recovery_tolerance']:.3f} mm)"
+                    f"simulate: {name}: nonlinear robot: tip reach {_mm(nl['tip_reach'])} mm (linear "
+                    f"{_mm(cl['tip_reach'])} mm), largest |tip − linear tip| {_mm(cmp['max_tip_difference'])} mm"
+                    + (f" ({100 * cmp['relative']:.3g} % of the linear reach)" if cmp["relative"] is not None else "")
+                    + f", peak tension {max(nl['peak_tension']):.3f} N (linear {max(cl['peak_tension']):.3f} N); "
+                    f"Newton {newton['iterations'] / max(newton['substeps'], 1):.2f} solves per substep, "
+                    f"{newton['refactorisations']} refactorisations"
+                    + (f", {newton['subdivisions']} subdivided substeps" if newton["subdivisions"] else "")
+                    + (f", up to {newton['max_inverted']} inverted elements" if newton["max_inverted"] else "")
                 )
             cl = entry["closed_loop"]
             sat = float(np.max(cl["saturation_fraction"]))
@@ -201,7 +270,47 @@ def compute(ctx: StageContext) -> StageOutput:
     if cfg.fast:
         payload["impulse"] = {"periods": int(plant.periods), "tail": float(plant.tail),
                               "load_periods": int(plant.load_horizon), "periods_from_bound": int(continued)}
-    return StageOutput(payload=payload, summary=summary, side_files=[side_files])
+    if nonlinear is not None:
+        st = nonlinear.stepper
+        payload["nonlinear"] = {
+            "plant": nonlinear.kind, "element": ctx.config.assemble.element, "substeps": int(st.substeps),
+            "rho_inf": float(plant_cfg.rho_inf), "dofs": int(st.n),
+            "equilibrium_max_displacement": float(np.abs(st.u0).max()),
+            "equilibrium_iterations": int(st.equilibrium.iterations),
+        }
+    return StageOutput(payload=payload, summary=summary, side_files=[side_files], timings=timings)
+
+
+def _run_nonlinear(sc, s_star, design, plant, limits, loop_options: dict, timings: dict, progress):
+    """The scenario's loop on the nonlinear plant (the same reference input, options and noise
+    as on the linear plant), its Newton statistics counted afresh; a Newton failure is an error
+    located at the scenario (exit 3, and no artifact is written)."""
+    from ..errors import NumericalError
+    from ..simulate.nonlinear_plant import NewtonFailure, StepperStats
+    from ..simulate.scenarios import run_scenario
+
+    plant.stepper.stats = StepperStats()
+    t0 = time.perf_counter()
+    try:
+        res = run_scenario(sc, design, plant, limits, s_star=s_star, progress=progress, **loop_options)
+    except NewtonFailure as exc:
+        raise NumericalError(
+            f"[simulate -> nonlinear] scenario {sc.name!r} on the nonlinear plant (corotational): {exc}. "
+            "Nothing was written; the scenario asks more than the mesh's elements follow at this "
+            "time step: a smaller target, a slower move or more simulate.nonlinear_substeps") from None
+    timings[f"nonlinear_{sc.name}_s"] = time.perf_counter() - t0
+    return res
+
+
+def _tip_difference(linear, nonlinear, names, marker: str) -> dict[str, float | None]:
+    """``max_k ‖y_tip,k(nonlinear) − y_tip,k(linear)‖``, m, and as a fraction of the linear
+    tip's largest distance from the equilibrium (None without tip rows or motion)."""
+    rows = [i for i, n in enumerate(names) if str(n).startswith(f"{marker}.")]
+    if not rows:
+        return {"max_tip_difference": None, "relative": None}
+    diff = float(np.max(np.linalg.norm(nonlinear.y_t[:, rows] - linear.y_t[:, rows], axis=1)))
+    scale = float(np.max(np.linalg.norm(linear.y_t[:, rows], axis=1)))
+    return {"max_tip_difference": diff, "relative": diff / scale if scale > 0 else None}
 
 
 def _signals(res, wanted) -> dict[str, np.ndarray]:
