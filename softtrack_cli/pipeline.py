@@ -421,6 +421,10 @@ def summary(out: Path, reporter: Any) -> None:
             text = f"steady-state error {1e3 * worst:.3g} mm, max |u| {cl['max_abs_u']:.3g} N"
             if push:
                 text += f", push {'recovered in %.2f s' % push['recovery_time'] if push['recovered'] else 'NOT recovered'}"
+            nl = entry.get("nonlinear")
+            if nl is not None and nl.get("tip_rms_error") is not None:
+                text += (f"; tip RMS {1e3 * cl['tip_rms_error']:.3g} mm, on the nonlinear robot "
+                         f"{1e3 * nl['tip_rms_error']:.3g} mm")
             rows.append([f"simulate: {name}", text])
     if rows:
         reporter.table(f"summary ({out})", ["", ""], rows)
