@@ -35,7 +35,7 @@ TINY = 1e-6 * LENGTH  # m: targets and push response of 1e-6 of the length
 #: linear tip's largest excursion: the nonlinearity (~1e-6) and the filtered input jump of
 #: the nonlinear plant (~4e-7 of a step at 20 substeps) and the Newton tolerance (3e-5 of the
 #: motion, on a nearly linear problem far less). Measured: 4e-6 (point to point), 1.1e-5
-#: (push). With the linear model at rest instead, the plants differ by ~1e-2 (the pretension's
+#: (push). With the linear model at rest instead, the plants differ by 1.5e-2 (the pretension's
 #: tangent is not the rest one): the check can fail.
 SMALL_MOTION_RTOL = 5e-5
 
