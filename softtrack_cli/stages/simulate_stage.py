@@ -23,6 +23,12 @@ from . import Stage, StageContext, StageOutput, config_error, register
 #: (most of the time: the targets or speed ask more than the cables give).
 SATURATION_WARNING = 0.5
 
+#: A scenario whose tip, on the nonlinear robot, is farther from the wanted trajectory than
+#: this many times its RMS error on the linear plant is warned about: the loop's behaviour
+#: does not carry over to the robot at that motion (small motions agree to ~1e-5, and the
+#: nonlinearity's share grows with the reach: a factor of ten is no longer the same loop).
+NONLINEAR_DEPARTURE_WARNING = 10.0
+
 
 def _trajectory_files(config: PipelineConfig, base_dir: Path) -> list[Path]:
     from .scenario_setup import trajectory_files
@@ -261,6 +267,13 @@ def compute(ctx: StageContext) -> StageOutput:
             sat = float(np.max(cl["saturation_fraction"]))
             reporter.info(f"simulate: {name}: max |u| {float(cl['max_abs_u']):.3f} N, saturated "
                           f"{100 * sat:.1f} % of the time (worst cable)")
+            nl = entry.get("nonlinear")
+            if (nl is not None and not entry.get("allow_saturation") and (cl.get("tip_rms_error") or 0.0) > 0.0
+                    and nl["tip_rms_error"] > NONLINEAR_DEPARTURE_WARNING * cl["tip_rms_error"]):
+                reporter.warn(f"simulate: {name}: on the nonlinear robot the tip is {_mm(nl['tip_rms_error'])} mm RMS "
+                              f"from the wanted trajectory, {nl['tip_rms_error'] / cl['tip_rms_error']:.3g} times the "
+                              "linear plant's: the certified loop's behaviour does not carry over to this motion "
+                              "(the certificate covers the linear model)")
             if sat > SATURATION_WARNING and not entry.get("allow_saturation"):
                 reporter.warn(f"simulate: {name} saturates {100 * sat:.0f} % of the time: its targets or "
                               "speed ask more than the cables give on this plant; move them inside the "
