@@ -3,8 +3,9 @@
 One home for how a config's mesh, material and linear model become a
 :class:`~softtrack_cli.fem.corotational.CorotationalBody` and a
 :class:`~softtrack_cli.simulate.nonlinear_plant.CorotationalPlant`: stage ``assemble`` (the
-tangent at the equilibrium) and the benchmark call these, and map the typed errors of the
-numerics to config keys.
+tangent at the equilibrium), stage ``simulate`` (``simulate.nonlinear``: the plant, built once)
+and the benchmark call these, and map the typed errors of the numerics to config keys;
+:func:`not_covered` is also what the preflight refuses a config with.
 """
 
 from __future__ import annotations
