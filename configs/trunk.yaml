@@ -48,11 +48,20 @@ reduce:
   # its first mode: η = 0.056, manifold under 20 % of c (README, "The model")
   order: 18
 
+# the design, as the search chose it with no design keys (softtrack tune; README, "The design
+# search"): the fastest push recovery among the certified loops that hold on every model of
+# certify.other_models and keep the tip within 5 % RMS of the trajectories there. Remove these
+# two sections and `softtrack run` searches them again (about 4 min on two cores)
 observer:
-  decay_rate: 0.7            # α_o (the design search's choice: README, "A certified design")
+  decay_rate: 0.75           # α_o
+  disturbance_order: 0       # q_d
+  gain_bound: 10.0           # κ
 
 controller:
-  decay_rate: 0.2            # α_c
+  decay_rate: 0.35           # α_c
+  gain_bound: 100.0          # κ_c
+  effort_penalty: 0.0        # ρ_u
+  condition_bound: 10000.0   # x̄
 
 simulate:
   # the wanted trajectories the tip must follow (docs/config.md, simulate.trajectories)
