@@ -48,12 +48,13 @@ reduce:
   # its first mode: η = 0.056, manifold under 20 % of c (README, "The model")
   order: 18
 
-# the design, as the search chose it with no design keys (softtrack tune; README, "The design
-# search"): the fastest push recovery among the certified loops that hold on every model of
-# certify.other_models and keep the tip within 5 % RMS of the trajectories there. Remove these
-# two sections and `softtrack run` searches them again (about 4 min on two cores)
+# the design (README, "The design search" and "The nonlinear robot"): the controller of the
+# design search's choice (α_c 0.35, κ_c 100: the fastest push among the certified loops that
+# hold on every model of certify.other_models), with a slower observer than the search's 0.75:
+# at α_o = 0.75 the loop leaves the nonlinear (corotational) trunk's tip 30 % RMS off a 1 mm
+# trajectory, at α_o = 0.3 it stays within 2.4 % at 5 mm (simulate: {nonlinear: true})
 observer:
-  decay_rate: 0.75           # α_o
+  decay_rate: 0.3            # α_o
   disturbance_order: 0       # q_d
   gain_bound: 10.0           # κ
 
