@@ -74,9 +74,12 @@ simulate:
 
 certify:
   # the gains must hold on other models of the same robot, not only on the design model:
-  # the same trunk meshed finer (31 000 DOFs, 0.12 % from the converged first frequency) and
-  # a silicone whose Young's modulus is 20 % off either way (between casts)
+  # the same trunk meshed finer (31 000 DOFs, 0.12 % from the converged first frequency), a
+  # silicone whose Young's modulus is 20 % off either way (between casts), and the trunk bent
+  # by its cables, the tip 5 mm out: the tangent of the nonlinear (corotational) trunk there
   other_models:
     - {name: finer, overrides: {mesh: {trunk: {refinement: 1.0}}}}
     - {name: soft, overrides: {material: {young_modulus: 360.0e+3}}}    # E − 20 %
     - {name: stiff, overrides: {material: {young_modulus: 540.0e+3}}}   # E + 20 %
+    - name: bent
+      overrides: {assemble: {linearisation: equilibrium, linearisation_tensions: [0.22, 0.1, 0.1, 0.1]}}

@@ -421,6 +421,12 @@ class AssembleSection(_Section):
         description="the state the linear model is the tangent at: the rest shape, or the equilibrium under "
         "the pretension and gravity found by Newton (method.md §10); default: the equilibrium with gravity, rest without",
     )
+    linearisation_tensions: list[float] | None = Field(
+        None,
+        description="with linearisation 'equilibrium': the cable tensions, N, one per cable, of the equilibrium the "
+        "tangent is taken at (a bent robot, as another model of it: certify.other_models); default: the pretension",
+        json_schema_extra=_unit("force"),
+    )
     n_modes: int = Field(6, ge=1, le=50, description="natural frequencies to report")
     source: Literal["mesh", "files"] = Field("mesh", description="from the mesh, or from files")
     files: BringYourOwnSpec | None = None
@@ -436,6 +442,12 @@ class AssembleSection(_Section):
             raise ValueError("with gravity the rest shape is not an equilibrium: linearisation must be 'equilibrium'")
         if self.source == "files" and (has_gravity or self.linearisation == "equilibrium"):
             raise ValueError("gravity and linearisation 'equilibrium' need the mesh (source 'mesh')")
+        if self.linearisation_tensions is not None:
+            if self.linearisation != "equilibrium":
+                raise ValueError("linearisation_tensions chooses the equilibrium of linearisation 'equilibrium': "
+                                 "set linearisation: equilibrium")
+            if any(not (t >= 0.0) for t in self.linearisation_tensions):
+                raise ValueError("linearisation_tensions: cables only pull (every tension ≥ 0 N)")
         return self
 
     @property

@@ -104,12 +104,26 @@ def build_from_mesh(ctx: StageContext, progress) -> MechanicalModel:
 
 
 def tangent_at_equilibrium(body, mech: MechanicalModel, config: PipelineConfig) -> MechanicalModel:
-    """The linear model at the equilibrium under the pretension and gravity (method.md §10)."""
+    """The linear model at the equilibrium under the pretension (or
+    ``assemble.linearisation_tensions``) and gravity (method.md §10)."""
+    from ..errors import NumericalError
     from ..fem.corotational import linearised_model, solve_equilibrium
     from .nonlinear_setup import nonlinear_body
 
+    tension = mech.pretension
+    given = config.assemble.linearisation_tensions
+    if given is not None:
+        if len(given) != mech.m:
+            raise config_error("assemble -> linearisation_tensions",
+                               f"{len(given)} tension(s) for {mech.m} cables ({', '.join(mech.cable_names)})")
+        tension = np.asarray(given, dtype=float)
     nonlinear = nonlinear_body(config, body, mech)
-    return linearised_model(nonlinear, mech, solve_equilibrium(nonlinear, mech.pretension))
+    try:
+        equilibrium = solve_equilibrium(nonlinear, tension)
+    except NumericalError as exc:
+        key = "linearisation_tensions" if given is not None else "linearisation"
+        raise config_error(f"assemble -> {key}", f"no equilibrium to linearise at: {exc}") from None
+    return linearised_model(nonlinear, mech, equilibrium)
 
 
 def build_from_files(ctx: StageContext) -> MechanicalModel:
