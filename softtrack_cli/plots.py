@@ -448,3 +448,44 @@ def plot_pareto(path: Path, radius: Sequence[float], speed: Sequence[float], cer
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     return _save(fig, path)
+
+
+def plot_workspace_sweep(path: Path, angles_deg: Sequence[float], nonlinear: Sequence[float | None],
+                         failed: Sequence[float], linear_static: Sequence[float],
+                         projection: Sequence[float] | None = None, marker: str = "tip") -> Path:
+    """The workspace sweep (bench/bench_workspace.py) as a polar plot of reaches, mm.
+
+    Parameters
+    ----------
+    angles_deg : (k,) float
+        Directions in the marker's x–y plane, degrees from x.
+    nonlinear : (k,) float or None, m
+        The largest reach the certified loop holds to its tolerance on the nonlinear plant
+        (None: not even the bracket's bottom); drawn with the smallest failing reach as a band.
+    failed : (k,) float, m
+    linear_static : (k,) float, m
+        The linear static workspace along each direction, the marker in the plane.
+    projection : (k,) float or None, m
+        The linear static reach with the other marker rows free (dotted).
+    """
+    fig = _new_figure((5.5, 5.5))
+    ax = fig.add_subplot(projection="polar")
+    t = np.radians(np.append(np.asarray(angles_deg, float), float(angles_deg[0])))
+
+    def closed(v):
+        a = np.array([np.nan if x is None else 1e3 * float(x) for x in v])
+        return np.append(a, a[0])
+
+    ok, bad = closed(nonlinear), closed(failed)
+    ax.fill_between(t, np.nan_to_num(ok), bad, color="tab:blue", alpha=0.15, lw=0,
+                    label="bisection bracket")
+    ax.plot(t, ok, "o-", color="tab:blue", lw=1.5, ms=4, label="certified loop, nonlinear plant")
+    ax.plot(t, closed(linear_static), "s--", color="tab:red", lw=1.2, ms=3,
+            label=f"linear static workspace ({marker} in the plane)")
+    if projection is not None:
+        ax.plot(t, closed(projection), ":", color="0.4", lw=1.0, label="linear static, z free")
+    ax.set_rlabel_position(22.5)
+    ax.grid(alpha=0.4)
+    _title(ax, f"{marker} reach along directions (mm)")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.06), ncol=1)
+    return _save(fig, path)
