@@ -197,7 +197,7 @@ def run(args) -> None:
 
     png = plot_workspace_sweep(out / "workspace_sweep.png", angles, [r["nonlinear_reach_m"] for r in table],
                                [r["first_failure_m"] for r in table], [r["linear_static_reach_m"] for r in table],
-                               [r["linear_projection_reach_m"] for r in table], marker=sim.marker)
+                               marker=sim.marker)
     record = {"config": str(config_path), "artifacts": str(out), "tolerance_m": args.tolerance, "hold_s": args.hold,
               "window_s": args.window, "steps": args.steps, "lo_m": args.lo, "directions": table,
               "upstream": {s: op(s).content_hash for s in ("mesh", "assemble", "reduce", "bound", "synth-observer",

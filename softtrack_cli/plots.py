@@ -466,7 +466,8 @@ def plot_workspace_sweep(path: Path, angles_deg: Sequence[float], nonlinear: Seq
     linear_static : (k,) float, m
         The linear static workspace along each direction, the marker in the plane.
     projection : (k,) float or None, m
-        The linear static reach with the other marker rows free (dotted).
+        The linear static reach with the other marker rows free (dotted; it can be an order
+        of magnitude larger and then flattens the rest).
     """
     fig = _new_figure((5.5, 5.5))
     ax = fig.add_subplot(projection="polar")
@@ -485,7 +486,8 @@ def plot_workspace_sweep(path: Path, angles_deg: Sequence[float], nonlinear: Seq
     if projection is not None:
         ax.plot(t, closed(projection), ":", color="0.4", lw=1.0, label="linear static, z free")
     ax.set_rlabel_position(22.5)
+    ax.set_ylim(0, None)
     ax.grid(alpha=0.4)
-    _title(ax, f"{marker} reach along directions (mm)")
+    ax.set_title(f"{marker} reach along directions in the x–y plane (mm)", y=1.08)  # above the 90° label
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.06), ncol=1)
     return _save(fig, path)

@@ -107,6 +107,9 @@ FIGURES = {
     "manifold": lambda p: plots.plot_manifold(p, {
         "largest ‖x_r‖² sampled": 2.2, "manifold (41), tight": 0.94, "ℓ1 bound, from rest": None,
         "manifold (41), paper's λ_min": 1.9e3}, 2.24),
+    "workspace_sweep": lambda p: plots.plot_workspace_sweep(
+        p, 45.0 * np.arange(8), [6.1e-3, 7.2e-3, None, 7.2e-3, 6.1e-3, 7.2e-3, 6.2e-3, 7.2e-3],
+        [6.6e-3, 7.5e-3, 2e-3, 7.5e-3, 6.6e-3, 7.5e-3, 6.6e-3, 7.5e-3], [0.017, 0.012] * 4, [0.064, 0.09] * 4),
 }
 
 
