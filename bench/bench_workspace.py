@@ -8,7 +8,7 @@ rows), then a hold of ``--hold`` s; the error is the largest tip distance to the
 the last ``--window`` s of the hold. The reach is bisected (``--steps`` midpoints) between
 ``--lo`` and the reference model's static reach along the direction within the tension box
 less the shaping's margin: beyond it no shaped input holds the target within the limits (the
-tension limit, not run). A midpoint whose shaped input needs more than the cables give
+tension limit: only its shaping is checked, not run). A midpoint whose shaped input needs more than the cables give
 fails as the tension limit; one whose tip is farther than the tolerance, as the settling
 error (marked when a cable sat at a limit in the window).
 
@@ -116,17 +116,22 @@ def run(args) -> None:
     print(f"tolerance {1e3 * args.tolerance:g} mm over the last {args.window:g} s ({n_window} samples) of a "
           f"{args.hold:g} s hold; {args.steps} bisection steps from {1e3 * args.lo:g} mm", flush=True)
 
+    def shaped_move(target):
+        """The move to ``target`` shaped as stage simulate shapes it (ConfigError: the limits)."""
+        p2p = sim.point_to_point.model_copy(update={"targets": [tuple(float(x) for x in target)],
+                                                    "hold": args.hold, "move_time": "auto"})
+        cfg = config.model_copy(update={"simulate": sim.model_copy(update={
+            "point_to_point": p2p, "push": None, "sinusoid": None, "beyond_workspace": None,
+            "trajectories": []})})
+        (item,) = shaped_scenarios(cfg, config_path.parent, mech, design, limits, G)
+        return item
+
     def make_test(d):
         def test(reach: float) -> Trial:
             target = reach * d
-            p2p = sim.point_to_point.model_copy(update={"targets": [tuple(float(x) for x in target)],
-                                                        "hold": args.hold, "move_time": "auto"})
-            cfg = config.model_copy(update={"simulate": sim.model_copy(update={
-                "point_to_point": p2p, "push": None, "sinusoid": None, "beyond_workspace": None,
-                "trajectories": []})})
             c0 = time.process_time()
             try:
-                (item,) = shaped_scenarios(cfg, config_path.parent, mech, design, limits, G)
+                item = shaped_move(target)
             except ConfigError as exc:
                 print(f"    {1e3 * reach:7.3f} mm: tension limit ({exc})", flush=True)
                 return Trial(reach, False, "tension limit")
@@ -166,6 +171,13 @@ def run(args) -> None:
         c0 = time.process_time()
         print(f"{angle:5.1f}°: linear static reach {1e3 * linear:.2f} mm ({sim.marker}.z free: "
               f"{1e3 * projection:.2f} mm); bracket [{1e3 * args.lo:g}, {1e3 * hi:.2f}] mm", flush=True)
+        try:  # the bracket's top is the tension limit (not run): the shaping says so
+            with np.errstate(over="ignore"):  # the infeasible shaping QP overflows a norm on its way to failing
+                shaped_move(hi * d)
+            print(f"    warning: the shaped move to the bracket top {1e3 * hi:.2f} mm stays within the limits",
+                  flush=True)
+        except ConfigError:
+            pass
         if hi <= args.lo:
             search = None
             reach, failed, reason, n_runs = None, hi, "tension limit", 0
