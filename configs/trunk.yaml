@@ -48,18 +48,18 @@ reduce:
   # its first mode: η = 0.056, manifold under 20 % of c (README, "The model")
   order: 18
 
-# the design (README, "The design search" and "The nonlinear robot"): the controller of the
-# design search's choice (α_c 0.35, κ_c 100: the fastest push among the certified loops that
-# hold on every model of certify.other_models), with a slower observer than the search's 0.75:
-# at α_o = 0.75 the loop leaves the nonlinear (corotational) trunk's tip 30 % RMS off a 1 mm
-# trajectory, at α_o = 0.3 it stays within 2.4 % at 5 mm (simulate: {nonlinear: true})
+# the design, as the search chose it with no design keys (softtrack tune; README, "The design
+# search"): the fastest push recovery among the loops certified for the robot and stable on
+# every model of certify.other_models below, the bent trunk included (without it the search
+# picks a fast observer, α_o 0.75, that the nonlinear trunk does not take). Remove these two
+# sections and `softtrack run` searches them again (about 2 min on two cores)
 observer:
-  decay_rate: 0.3            # α_o
+  decay_rate: 0.0375         # α_o
   disturbance_order: 0       # q_d
   gain_bound: 10.0           # κ
 
 controller:
-  decay_rate: 0.35           # α_c
+  decay_rate: 0.425          # α_c
   gain_bound: 100.0          # κ_c
   effort_penalty: 0.0        # ρ_u
   condition_bound: 10000.0   # x̄
