@@ -800,6 +800,11 @@ class TuneSection(_Section):
         description="the chosen design keeps the tip's RMS error to the wanted trajectories within this, % of their "
         "size, on every model of the robot (the candidates that do come first); null: no limit",
     )
+    radius_limit: Annotated[float, Field(gt=0, lt=1)] | None = Field(
+        tune_space.RADIUS_LIMIT,
+        description="the chosen design keeps the full-order spectral radius within this on every model of the robot "
+        "(a margin to the unit circle; the candidates that do come first); null: no limit",
+    )
     refined_model: float | None = Field(
         2.0, gt=1, le=4,
         description="when certify.other_models is empty: also check every candidate on this config's mesh refined by "

@@ -255,3 +255,15 @@ def test_a_tracking_limit_prefers_the_fastest_candidate_that_tracks_on_every_mod
     assert chosen is choose(within, MODELS, "robot")
     assert choose(evs, MODELS, "robot", tracking_limit=-1.0) is choose(evs, MODELS, "robot")
     assert choose(evs, MODELS, "every-model", tracking_limit=limit) is choose(within, MODELS, "every-model")
+
+
+def test_a_radius_limit_prefers_the_fastest_candidate_with_the_margin():
+    """With tune.radius_limit the chosen candidate is the fastest among those whose largest
+    spectral radius over the models is within the limit."""
+    rng = random.Random(7)
+    evs = [evaluation(i, rng, certified=True) for i in range(40)]
+    radius = lambda ev: objectives(ev, MODELS)[7]  # noqa: E731
+    limit = sorted(radius(ev) for ev in evs)[len(evs) // 2]
+    chosen = choose(evs, MODELS, "robot", radius_limit=limit)
+    assert radius(chosen) <= limit
+    assert chosen is choose([ev for ev in evs if radius(ev) <= limit], MODELS, "robot")

@@ -86,7 +86,7 @@ def _space(config: PipelineConfig):
         base_controller=ControllerChoice(0.0, float(c.gain_bound), float(c.effort_penalty), float(c.condition_bound),
                                          float(c.reference_pole_factor) if decoupled else None),
         rounds=int(t.rounds), fastest_on=t.fastest_on, incumbents=int(t.incumbents),
-        tracking_limit=t.tracking_limit,
+        tracking_limit=t.tracking_limit, radius_limit=t.radius_limit,
     )
 
 
@@ -290,7 +290,8 @@ def compute(ctx: StageContext) -> StageOutput:
                             progress=lambda msg, f: progress(msg, 0.08 + 0.85 * f))
         progress("the chosen design on the backward-Euler design model", 0.95)
         chosen, design_radius = _confirm(result, mech, h, scheme, reduced_full, config.certify,
-                                          config.tune.fastest_on, config.tune.tracking_limit)
+                                          config.tune.fastest_on, config.tune.tracking_limit,
+                                          config.tune.radius_limit)
     reasons = []
     if chosen is None:
         reasons = explain(result, reduced_radius=spectral_radius(reduced_full.A), eta=eta, workspace_level=c,
@@ -345,7 +346,7 @@ def _cpu(result) -> dict[str, float]:
             "checks_cpu_s": float(sum(ev.cpu_seconds for ev in result.evaluations))}
 
 
-def _confirm(result, mech, h, scheme, reduced_full, cert, fastest_on, tracking_limit=None):
+def _confirm(result, mech, h, scheme, reduced_full, cert, fastest_on, tracking_limit=None, radius_limit=None):
     """The fastest certified candidate whose loop is also stable on the backward-Euler design
     model (ARPACK, as ``certify``), trying the certified ones in order; and the radii found."""
     from ..lmi.fullorder import full_order_spectral_radius
@@ -355,7 +356,7 @@ def _confirm(result, mech, h, scheme, reduced_full, cert, fastest_on, tracking_l
 
     radii = {}
     certified = sorted((ev for ev in result.evaluations if ev.certified),
-                       key=lambda ev: fastest_key(ev, result.models, fastest_on, tracking_limit))
+                       key=lambda ev: fastest_key(ev, result.models, fastest_on, tracking_limit, radius_limit))
     if not certified:
         return None, radii
     plant = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
@@ -402,7 +403,7 @@ def _record(result, chosen, design_radius, reasons, config, coverage) -> dict:
     front = []
     on = config.tune.fastest_on
     for i in sorted(result.front, key=lambda i: fastest_key(result.evaluations[i], models, on,
-                                                            config.tune.tracking_limit)):
+                                                            config.tune.tracking_limit, config.tune.radius_limit)):
         ev = result.evaluations[i]
         front.append({"observer": ev.observer.keys(), "controller": ev.controller.keys(), **_figures(ev, models)})
     n_cert = sum(ev.certified for ev in result.evaluations)
@@ -418,7 +419,9 @@ def _record(result, chosen, design_radius, reasons, config, coverage) -> dict:
                                    "then the smallest worst settling, then the smallest largest spectral radius"}[on]
                    + ("" if config.tune.tracking_limit is None else
                       f"; the candidates that recover the push and settle on every model and keep the tip within "
-                      f"{config.tune.tracking_limit:g} % RMS of the wanted trajectories there come first"),
+                      f"{config.tune.tracking_limit:g} % RMS of the wanted trajectories there come first")
+                   + ("" if config.tune.radius_limit is None else
+                      f"; so do those whose largest spectral radius over the models is at most {config.tune.radius_limit:g}"),
         "reasons": [{"condition": x.condition, "nearest": x.nearest, "relax": x.relax} for x in reasons],
         "models": list(models),
         "candidates": len(result.evaluations), "certified": int(n_cert),

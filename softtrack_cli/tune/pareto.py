@@ -22,12 +22,14 @@ the config has no scenario for scores 0 for everyone (it decides nothing).
 
 - ``"robot"`` (the default): first the candidates that recover the push and settle on every
   model within their scenarios (a loop stable at ρ = 0.994 on a finer mesh is certified, but it
-  holds nothing there) and, with a ``tracking_limit``, keep the tip within that RMS of the
-  wanted trajectories on every model (the feedforward is computed from the design model: on
-  another model the feedback must make up the difference); among them the smallest push recovery on the robot's plant; then the
+  holds nothing there), with a ``radius_limit`` keep the largest spectral radius over the
+  models within it (a margin to the unit circle), and with a ``tracking_limit`` keep the tip
+  within that RMS of the wanted trajectories on every model (the feedforward is computed from
+  the design model: on another model the feedback must make up the difference); among them the smallest push recovery on the robot's plant; then the
   smallest worst settling; then the smallest worst push recovery on the other models; then the
   smallest largest spectral radius;
-- ``"every-model"``: the candidates within the ``tracking_limit`` first; then the smallest
+- ``"every-model"``: the candidates within the ``radius_limit`` and the ``tracking_limit``
+  first; then the smallest
   push recovery worst over all models; then the smallest worst
   settling; then the smallest largest spectral radius; then the robot's push recovery.
 
@@ -106,7 +108,7 @@ def pareto_front(evaluations: Sequence[Evaluation], models: Sequence[str]) -> li
 
 
 def fastest_key(ev: Evaluation, models: Sequence[str], on: str = "robot",
-                tracking_limit: float | None = None) -> tuple:
+                tracking_limit: float | None = None, radius_limit: float | None = None) -> tuple:
     """The order in which certified candidates are preferred (module docstring).
 
     Parameters
@@ -114,9 +116,12 @@ def fastest_key(ev: Evaluation, models: Sequence[str], on: str = "robot",
     tracking_limit : float, optional
         Tip RMS error to the wanted trajectories, % of their size, worst over the models, that
         a candidate must keep to come first; None: no limit.
+    radius_limit : float, optional
+        Largest full-order spectral radius over the models a candidate must keep to come
+        first; None: no limit.
     """
     push, push_models, settling, tracking, *_, radius = objectives(ev, models)
-    tracks = tracking_limit is None or tracking <= tracking_limit
+    tracks = (tracking_limit is None or tracking <= tracking_limit) and (radius_limit is None or radius <= radius_limit)
     if on == "robot":
         holds = math.isfinite(push_models) and math.isfinite(settling) and tracks
         return (not holds, push, settling, push_models, radius, ev.key)
@@ -126,10 +131,12 @@ def fastest_key(ev: Evaluation, models: Sequence[str], on: str = "robot",
 
 
 def choose(evaluations: Sequence[Evaluation], models: Sequence[str], on: str = "robot",
-           tracking_limit: float | None = None) -> Evaluation | None:
+           tracking_limit: float | None = None, radius_limit: float | None = None) -> Evaluation | None:
     """The fastest certified candidate, or None when none is certified."""
     certified = [ev for ev in evaluations if ev.certified]
-    return min(certified, key=lambda ev: fastest_key(ev, models, on, tracking_limit)) if certified else None
+    if not certified:
+        return None
+    return min(certified, key=lambda ev: fastest_key(ev, models, on, tracking_limit, radius_limit))
 
 
 def shortfall(ev: Evaluation) -> float:
@@ -144,32 +151,34 @@ def shortfall(ev: Evaluation) -> float:
 
 
 def incumbent(evaluations: Sequence[Evaluation], models: Sequence[str], on: str = "robot",
-              tracking_limit: float | None = None) -> Evaluation | None:
+              tracking_limit: float | None = None, radius_limit: float | None = None) -> Evaluation | None:
     """Where the refinement looks next: the fastest certified candidate, else the one nearest
     to certification (:func:`shortfall`, then the faster)."""
-    best = choose(evaluations, models, on, tracking_limit)
+    best = choose(evaluations, models, on, tracking_limit, radius_limit)
     if best is not None:
         return best
     designed = [ev for ev in evaluations if ev.error is None and ev.radii]
     if not designed:
         return None
-    return min(designed, key=lambda ev: (shortfall(ev), fastest_key(ev, models, on, tracking_limit)))
+    return min(designed, key=lambda ev: (shortfall(ev), fastest_key(ev, models, on, tracking_limit, radius_limit)))
 
 
 
 def incumbents(evaluations: Sequence[Evaluation], models: Sequence[str], on: str = "robot", *,
-               count: int = 2, tracking_limit: float | None = None) -> list[Evaluation]:
+               count: int = 2, tracking_limit: float | None = None,
+               radius_limit: float | None = None) -> list[Evaluation]:
     """Up to ``count`` places for the refinement: the fastest certified candidate by ``on``, the
     fastest by the other criterion of :data:`FASTEST_ON` (the fastest on the robot and the fastest
     on every model lie at the two ends of the front's speed), then the next fastest by ``on``;
     without a certified candidate the nearest one (:func:`incumbent`)."""
     certified = [ev for ev in evaluations if ev.certified]
     if not certified:
-        best = incumbent(evaluations, models, on, tracking_limit)
+        best = incumbent(evaluations, models, on, tracking_limit, radius_limit)
         return [] if best is None else [best]
     other = next(o for o in FASTEST_ON if o != on)
-    by_on = sorted(certified, key=lambda ev: fastest_key(ev, models, on, tracking_limit))
-    order = [by_on[0], min(certified, key=lambda ev: fastest_key(ev, models, other, tracking_limit))] + by_on[1:]
+    by_on = sorted(certified, key=lambda ev: fastest_key(ev, models, on, tracking_limit, radius_limit))
+    order = [by_on[0], min(certified, key=lambda ev: fastest_key(ev, models, other, tracking_limit, radius_limit))]
+    order += by_on[1:]
     taken: list[Evaluation] = []
     for ev in order:
         if all(ev.key != t.key for t in taken):

@@ -104,7 +104,7 @@ def search(problem: Problem, space: SearchSpace, runner: Any, *,
     for k in range(1, space.rounds + 1):
         ordered = [results[p] for p in sorted(results)]
         bests = incumbents(ordered, models, space.fastest_on, count=space.incumbents,
-                           tracking_limit=space.tracking_limit)
+                           tracking_limit=space.tracking_limit, radius_limit=space.radius_limit)
         if not bests:
             break
         labels = [f"{b.observer.label()}; {b.controller.label()}" for b in bests]
@@ -127,7 +127,7 @@ def search(problem: Problem, space: SearchSpace, runner: Any, *,
         designs={key: value for key, value in zip(keys, outcomes)},
         models=models,
         front=tuple(pareto_front(evaluations, models)),
-        chosen=choose(evaluations, models, space.fastest_on, space.tracking_limit),
+        chosen=choose(evaluations, models, space.fastest_on, space.tracking_limit, space.radius_limit),
         rounds=tuple(rounds),
         wall_time_s=time.perf_counter() - t0,
     )

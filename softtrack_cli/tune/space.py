@@ -70,6 +70,12 @@ INCUMBENTS = 2
 #: α_c 0.4 keeps every model within 4.3 % for a push of 0.48 s.
 TRACKING_LIMIT = 5.0
 
+#: The largest full-order spectral radius over the models of the robot within which a candidate
+#: is preferred: a margin to the unit circle for what no model holds. On the P2 trunk with the
+#: bent trunk among its models the fastest push (0.64 s) is reached at ρ 0.981 (α_o 0.0375) and
+#: at ρ 0.963 (α_o 0.075).
+RADIUS_LIMIT = 0.97
+
 DECAY_RATE_FLOOR = 0.01
 DECAY_RATE_CEILING = 0.95
 
@@ -147,6 +153,9 @@ class SearchSpace:
     tracking_limit : float or None
         Tip RMS error to the wanted trajectories (% of their size, worst over the models) a
         candidate must keep to be preferred (:data:`TRACKING_LIMIT`); None: no limit.
+    radius_limit : float or None
+        Largest full-order spectral radius over the models a candidate must keep to be
+        preferred (:data:`RADIUS_LIMIT`); None: no limit.
     """
 
     observer_decay_rates: tuple[float, ...]
@@ -163,6 +172,7 @@ class SearchSpace:
     fastest_on: str = "robot"
     incumbents: int = INCUMBENTS
     tracking_limit: float | None = TRACKING_LIMIT
+    radius_limit: float | None = RADIUS_LIMIT
 
     def coarse(self) -> tuple[list[ObserverChoice], list[ControllerChoice]]:
         """The coarse grid's observers and controllers (every pair is a candidate)."""
