@@ -22,14 +22,15 @@ the config has no scenario for scores 0 for everyone (it decides nothing).
 
 - ``"robot"`` (the default): first the candidates that recover the push and settle on every
   model within their scenarios (a loop stable at ρ = 0.994 on a finer mesh is certified, but it
-  holds nothing there), with a ``radius_limit`` keep the largest spectral radius over the
-  models within it (a margin to the unit circle), and with a ``tracking_limit`` keep the tip
-  within that RMS of the wanted trajectories on every model (the feedforward is computed from
-  the design model: on another model the feedback must make up the difference); among them the smallest push recovery on the robot's plant; then the
+  holds nothing there); among them first those that keep the largest spectral radius over
+  the models within the ``radius_limit`` (a margin to the unit circle), then among those the
+  ones that keep the tip within the ``tracking_limit`` RMS of the wanted trajectories on every
+  model (the feedforward is computed from the design model: on another model the feedback
+  must make up the difference); among them the smallest push recovery on the robot's plant; then the
   smallest worst settling; then the smallest worst push recovery on the other models; then the
   smallest largest spectral radius;
-- ``"every-model"``: the candidates within the ``radius_limit`` and the ``tracking_limit``
-  first; then the smallest
+- ``"every-model"``: the candidates within the ``radius_limit``, then within the
+  ``tracking_limit``, first; then the smallest
   push recovery worst over all models; then the smallest worst
   settling; then the smallest largest spectral radius; then the robot's push recovery.
 
@@ -121,12 +122,13 @@ def fastest_key(ev: Evaluation, models: Sequence[str], on: str = "robot",
         first; None: no limit.
     """
     push, push_models, settling, tracking, *_, radius = objectives(ev, models)
-    tracks = (tracking_limit is None or tracking <= tracking_limit) and (radius_limit is None or radius <= radius_limit)
+    margin = radius_limit is None or radius <= radius_limit
+    tracks = tracking_limit is None or tracking <= tracking_limit
     if on == "robot":
-        holds = math.isfinite(push_models) and math.isfinite(settling) and tracks
-        return (not holds, push, settling, push_models, radius, ev.key)
+        holds = math.isfinite(push_models) and math.isfinite(settling)
+        return (not holds, not margin, not tracks, push, settling, push_models, radius, ev.key)
     if on == "every-model":
-        return (not tracks, max(push, push_models), settling, radius, push, ev.key)
+        return (not margin, not tracks, max(push, push_models), settling, radius, push, ev.key)
     raise ValueError(f"fastest_on must be one of {FASTEST_ON}, got {on!r}")
 
 
