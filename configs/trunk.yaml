@@ -49,17 +49,18 @@ reduce:
   order: 18
 
 # the design, as the search chose it with no design keys (softtrack tune; README, "The design
-# search"): the fastest push recovery among the loops certified for the robot and stable on
+# search"): the fastest push recovery among the loops certified for the robot, stable on
 # every model of certify.other_models below, the bent trunk included (without it the search
-# picks a fast observer, α_o 0.75, that the nonlinear trunk does not take). Remove these two
-# sections and `softtrack run` searches them again (about 2 min on two cores)
+# picks a fast observer, α_o 0.75, that the nonlinear trunk does not take), with spectral
+# radius ≤ 0.97 on each (tune.radius_limit). Remove these two sections and `softtrack run`
+# searches them again (about 2 min on two cores)
 observer:
-  decay_rate: 0.0375         # α_o
+  decay_rate: 0.075          # α_o
   disturbance_order: 0       # q_d
   gain_bound: 10.0           # κ
 
 controller:
-  decay_rate: 0.425          # α_c
+  decay_rate: 0.525          # α_c
   gain_bound: 100.0          # κ_c
   effort_penalty: 0.0        # ρ_u
   condition_bound: 10000.0   # x̄

@@ -182,8 +182,10 @@ def test_eight_cable_trunk_tracking_the_tip_alone_is_certified_with_the_defaults
     """The whole pipeline on the trunk with eight cables, tracking tip.x, tip.y, tip.z only
     (five internal rows added), with no design key: the model-following law has no condition on
     the order (the decoupled reference model needed r a multiple of 8), and the design is
-    certified for the robot."""
-    config = _trunk8_config(tmp_path)
+    certified for the robot. Its order is 22: eight cables excite the 27 Hz pair more than
+    four do, and at the four-cable trunk's r = 18 (or the automatic 20) η is 0.40–0.55 and the
+    manifold 2.7–6.5 times c; at 22, η = 0.059 and the manifold 4.5 % of c."""
+    config = _trunk8_config(tmp_path, reduce={"order": 22})
     code, stdout, err = run_cli(capsys, "run", str(config), "--out", str(tmp_path / "out"))
     assert code == 0, err + stdout
     assert "added 5 internal combinations" in stdout
