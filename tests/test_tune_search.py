@@ -122,8 +122,17 @@ def test_the_front_is_non_dominated_and_holds_the_choice(searched):
         assert any(dominates(obj[j], obj[i]) for j in front)
     certified = read(out / "tune.h5", "candidates/certified")
     assert certified[chosen]
-    # the fastest: no certified candidate recovers the push faster in the worst model
-    assert obj[chosen, 0] == min(obj[i, 0] for i in range(len(obj)) if certified[i])
+    # the fastest (tune/pareto.py): among the certified candidates that recover the push and
+    # settle on every model, those within the radius margin first, then those within the
+    # tracking limit, then the smallest push recovery, settling and push on the other models
+    from softtrack_cli.tune.space import RADIUS_LIMIT, TRACKING_LIMIT
+
+    def order(i):
+        push, push_models, settling, tracking, *_, radius = obj[i]
+        holds = np.isfinite(push_models) and np.isfinite(settling)
+        return (not holds, not radius <= RADIUS_LIMIT, not tracking <= TRACKING_LIMIT, push, settling, push_models)
+
+    assert order(chosen) == min(order(i) for i in range(len(obj)) if certified[i])
 
 
 def test_the_ordinary_stages_reproduce_the_chosen_gains_bit_for_bit(searched, tmp_path):
