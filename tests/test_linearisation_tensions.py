@@ -16,34 +16,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.sparse.linalg as sla
-import yaml
 from pydantic import ValidationError
 
 from softtrack_cli.artifacts import open_artifact
-from softtrack_cli.cli import main
 from softtrack_cli.config import AssembleSection
 from softtrack_cli.stages.assemble_stage import mechanical_from_artifact
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+from test_cli import beam_config, run_cli
+
 PRETENSION = 0.05  # N, the beam's
-
-
-def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as info:
-        main(list(argv))
-    out, err = capsys.readouterr()
-    return int(info.value.code or 0), out, err
 
 
 def assembled(tmp_path: Path, capsys, name: str, tensions: list[float] | None):
     """The beam's model linearised at the equilibrium under ``tensions`` (None: the pretension)."""
-    data = yaml.safe_load((CONFIGS / "beam.yaml").read_text())
-    data["assemble"]["linearisation"] = "equilibrium"
-    if tensions is not None:
-        data["assemble"]["linearisation_tensions"] = tensions
-    data.pop("output_dir", None)
-    config = tmp_path / f"{name}.yaml"
-    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    config = beam_config(tmp_path, **{"assemble.linearisation": "equilibrium",
+                                      "assemble.linearisation_tensions": tensions})
     out = tmp_path / name
     for stage in ("mesh", "assemble"):
         code, stdout, err = run_cli(capsys, stage, str(config), "--out", str(out))
@@ -63,11 +50,8 @@ def test_tensions_need_the_equilibrium_linearisation_and_must_pull():
 
 
 def test_one_tension_per_cable_is_asked_at_its_key(tmp_path, capsys):
-    data = yaml.safe_load((CONFIGS / "beam.yaml").read_text())
-    data["assemble"].update(linearisation="equilibrium", linearisation_tensions=[0.1, 0.1, 0.1])
-    data.pop("output_dir", None)
-    config = tmp_path / "beam.yaml"
-    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    config = beam_config(tmp_path, **{"assemble.linearisation": "equilibrium",
+                                      "assemble.linearisation_tensions": [0.1, 0.1, 0.1]})
     out = tmp_path / "out"
     assert run_cli(capsys, "mesh", str(config), "--out", str(out))[0] == 0
     code, _, err = run_cli(capsys, "assemble", str(config), "--out", str(out))
