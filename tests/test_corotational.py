@@ -297,12 +297,20 @@ def test_large_deflection_of_a_cantilever_follows_the_elastica():
     load = region_load(mesh.nodes, free, mesh.markers[0].point, 0.75 * b)  # the end face, (n, 3)
     # the mesh's own bending stiffness, from its linear response to a small load (P1
     # tetrahedra are stiffer than the beam theory's EI; the elastica is given the mesh's)
+    assert 1.0 < assert_follows_the_elastica(body, load, L) / (E * b**4 / 12) < 2.5  # P1 locking on 2 × 2 cells
+
+
+def assert_follows_the_elastica(body, load, L: float) -> float:
+    """Load a cantilever's end face (``load``, (n, 3): the face's nodal weights) so that the
+    elastica's tip drops by about 43 % of the length ``L`` (P L²/EI = 1.6, EI the mesh's own,
+    from its linear response to a small load) and check the corotational equilibrium's tip
+    against the elastica to 2 %, and that the linear model is far off there (it misses the
+    shortening and overshoots). Returns the mesh's EI, N m²."""
     K = body.elasticity.rotated_stiffness(np.zeros(body.n))
     P0 = 1e-6
     tip_rows = body.marker_rows
     dy_lin = (tip_rows @ spla.spsolve(K.tocsc(), load @ np.array([0.0, -P0, 0.0])))[1]
     EI = P0 * L**3 / (3 * abs(dy_lin))
-    assert 1.0 < EI / (E * b**4 / 12) < 2.5  # P1 locking on 2 × 2 cells
     alpha = 1.6  # P L²/EI: the tip drops by ~43 % of the length
     P = alpha * EI / L**2
     eq = solve_equilibrium(body, np.zeros(body.m), load=load @ np.array([0.0, -P, 0.0]))
@@ -312,9 +320,9 @@ def test_large_deflection_of_a_cantilever_follows_the_elastica():
     assert 0.3 < -expected[1] / L < 0.5
     err = np.linalg.norm(tip[:2] - expected) / np.linalg.norm(expected)
     assert err < 0.02, (tip, expected)
-    # the linear model is far off at this load (it misses the shortening and overshoots)
     lin = tip_rows @ spla.spsolve(K.tocsc(), load @ np.array([0.0, -P, 0.0]))
     assert np.linalg.norm(lin[:2] - expected) / np.linalg.norm(expected) > 0.2
+    return EI
 
 
 # ----------------------------------------------------------------------------------------

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import scipy.sparse.linalg as spla
 
 from softtrack_cli.fem.build import build_mechanical_model
 from softtrack_cli.fem.corotational import CorotationalBody, linearised_model, solve_equilibrium
@@ -24,7 +23,7 @@ from softtrack_cli.mesh.box import beam_body
 from softtrack_cli.simulate.closed_loop import FullOrderPlant, region_load
 from softtrack_cli.simulate.nonlinear_plant import CorotationalPlant
 
-from test_corotational import elastica_tip, rotation
+from test_corotational import assert_follows_the_elastica, rotation
 
 H = 0.04  # s
 YOUNG, NU, RHO = 450e3, 0.45, 1070.0
@@ -184,22 +183,6 @@ def test_p2_cantilever_follows_the_elastica():
     free = free_dofs_from_fixed_nodes(qt.n_nodes, qt.fixed_nodes)
     body = CorotationalBody.from_mesh(mesh, free, young_modulus=E, poisson_ratio=nu, density=RHO, element="P2")
     load = region_load(qt.nodes, free, mesh.markers[0].point, 0.75 * b)  # the end face's nodes
-    K = body.elasticity.rotated_stiffness(np.zeros(body.n))
-    P0 = 1e-6
-    tip_rows = body.marker_rows
-    dy_lin = (tip_rows @ spla.spsolve(K.tocsc(), load @ np.array([0.0, -P0, 0.0])))[1]
-    EI = P0 * L**3 / (3 * abs(dy_lin))
     # P2 does not lock: the mesh's bending stiffness is the beam theory's to a few per cent
     # (shear and the clamp's Poisson effect make up the rest)
-    assert 0.9 < EI / (E * b**4 / 12) < 1.1
-    alpha = 1.6
-    P = alpha * EI / L**2
-    eq = solve_equilibrium(body, np.zeros(body.m), load=load @ np.array([0.0, -P, 0.0]))
-    tip = tip_rows @ eq.u
-    x1, y1 = elastica_tip(alpha)
-    expected = np.array([L * (x1 - 1.0), L * y1])
-    assert 0.3 < -expected[1] / L < 0.5
-    err = np.linalg.norm(tip[:2] - expected) / np.linalg.norm(expected)
-    assert err < 0.02, (tip, expected)
-    lin = tip_rows @ spla.spsolve(K.tocsc(), load @ np.array([0.0, -P, 0.0]))
-    assert np.linalg.norm(lin[:2] - expected) / np.linalg.norm(expected) > 0.2
+    assert 0.9 < assert_follows_the_elastica(body, load, L) / (E * b**4 / 12) < 1.1
