@@ -1303,11 +1303,15 @@ def output_combinations(C: sp.spmatrix, base_jacobian: sp.spmatrix, what: str) -
     return T
 
 
-def linearised_model(body: CorotationalBody, mech: MechanicalModel, equilibrium: Equilibrium) -> MechanicalModel:
+def linearised_model(body: CorotationalBody, mech: MechanicalModel, equilibrium: Equilibrium, *,
+                     damping: str = "rotated") -> MechanicalModel:
     """The model of method.md §2 linearised at an equilibrium ``u0`` (method.md (50), §10).
 
     ``K = K_T(u0) + Σ λ0_i ∂²ℓ_i/∂u²(u0)`` (the tangent of the static residual),
-    ``D = a_M M + a_K K_R(u0)`` (the linearisation of the damping of (64) at rest velocity),
+    ``D = a_M M + a_K K_R(u0)`` (the linearisation of the damping of (64) at rest velocity;
+    with ``damping="tangent"``, ``a_M M + a_K K``: Rayleigh damping on the tangent itself, as
+    SOFA's ``rayleighStiffness`` on the current stiffness matrix, so that the exact modal plant
+    of the model exists — the two differ by ``a_K`` times the geometric stiffness),
     ``H = H(u0)`` and the output rows re-derived at ``u0`` (the marker rows do not change, the
     cable rows become ``H(u0)``). ``M``, names, tensions and Rayleigh coefficients are kept.
 
@@ -1318,7 +1322,9 @@ def linearised_model(body: CorotationalBody, mech: MechanicalModel, equilibrium:
         The model of the same body (its ``M``, ``a_M``, ``a_K``, names, tensions; ``C_m``,
         ``C_t`` linearised at ``mech.equilibrium`` or at rest).
     equilibrium : Equilibrium
-        From :func:`solve_equilibrium` with ``mech.pretension``.
+        From :func:`solve_equilibrium` with ``mech.pretension`` (or other tensions).
+    damping : {"rotated", "tangent"}
+        The stiffness of the Rayleigh damping's stiffness part (above).
 
     Returns
     -------
@@ -1340,8 +1346,10 @@ def linearised_model(body: CorotationalBody, mech: MechanicalModel, equilibrium:
     state = body.elasticity.element_state(u0)
     K = body.static_tangent(u0, lam0, state)
     K = sp.csr_matrix(0.5 * (K + K.T))
-    K_R = body.elasticity.rotated_stiffness(u0, state)
-    D = sp.csr_matrix(mech.rayleigh_mass * mech.M + mech.rayleigh_stiffness * K_R)
+    if damping not in ("rotated", "tangent"):
+        raise ValueError(f"damping must be 'rotated' or 'tangent', got {damping!r}")
+    K_D = body.elasticity.rotated_stiffness(u0, state) if damping == "rotated" else K
+    D = sp.csr_matrix(mech.rayleigh_mass * mech.M + mech.rayleigh_stiffness * K_D)
     H = body.cables.jacobian(u0)
     J = body.base_output_jacobian(u0)
     C_m = sp.csr_matrix(sp.csr_matrix(T_m) @ J)

@@ -123,16 +123,9 @@ def tangent_at_equilibrium(body, mech: MechanicalModel, config: PipelineConfig) 
     except NumericalError as exc:
         key = "linearisation_tensions" if given is not None else "linearisation"
         raise config_error(f"assemble -> {key}", f"no equilibrium to linearise at: {exc}") from None
-    tangent = linearised_model(nonlinear, mech, equilibrium)
-    if given is not None:
-        # the bent robot as another model of it: Rayleigh damping on the tangent stiffness (as
-        # SOFA's rayleighStiffness on the current stiffness matrix), so that its exact modal
-        # plant exists and a design is checked on it in milliseconds (method.md §10)
-        from dataclasses import replace
-
-        D = (tangent.rayleigh_mass * tangent.M + tangent.rayleigh_stiffness * tangent.K).tocsr()
-        tangent = replace(tangent, D=D)
-    return tangent
+    # the bent robot is another model of it: Rayleigh damping on its tangent, so that its exact
+    # modal plant exists and a design is checked on it in milliseconds (method.md §10)
+    return linearised_model(nonlinear, mech, equilibrium, damping="rotated" if given is None else "tangent")
 
 
 def build_from_files(ctx: StageContext) -> MechanicalModel:
