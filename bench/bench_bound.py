@@ -25,7 +25,7 @@ from softtrack_cli.fem.build import build_mechanical_model
 from softtrack_cli.fem.modal import rayleigh_for_modes
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
 from softtrack_cli.reduction.modal import modal_truncation
-from softtrack_cli.simulate.plant import AccuratePlant
+from softtrack_cli.model.plant import AccuratePlant
 from softtrack_cli.threads import thread_limits
 
 H = 0.04  # s

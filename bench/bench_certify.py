@@ -38,7 +38,7 @@ from softtrack_cli.lmi.reference import decoupled_reference
 from softtrack_cli.mesh.trunk import trunk_mesh
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
 from softtrack_cli.reduction.modal import modal_truncation
-from softtrack_cli.simulate.plant import AccuratePlant
+from softtrack_cli.model.plant import AccuratePlant
 from softtrack_cli.threads import thread_limits
 
 H = 0.04

@@ -1,4 +1,4 @@
-"""Benchmark of the sparse factorisation backends (``softtrack_cli/model/linsolve.py``).
+"""Benchmark of the sparse factorisation backends (``softtrack_cli/linsolve.py``).
 
 Run: ``python bench/bench_linsolve.py [--refinement 1.0 2.0] [--repeats 3]``
 
@@ -73,7 +73,7 @@ def build_trunk(refinement: float, folder: Path):
 
 def substep_matrix(mech, h: float, substeps: int) -> sp.csc_matrix:
     """``S_α`` of the accurate plant as it forms it (Rayleigh damping)."""
-    from softtrack_cli.simulate.plant import DEFAULT_RHO_INF, AccuratePlant
+    from softtrack_cli.model.plant import DEFAULT_RHO_INF, AccuratePlant
 
     plant = AccuratePlant(mech.M, mech.D, mech.K, mech.H, h, substeps=substeps, rho_inf=DEFAULT_RHO_INF,
                           backend="splu", rayleigh=(mech.rayleigh_mass, mech.rayleigh_stiffness), threads=1)
@@ -104,7 +104,7 @@ def cholespy_factor(A: sp.csc_matrix):
 
 def candidates() -> dict[str, object]:
     """``{name: factor(A) -> solve}`` for every backend available here."""
-    from softtrack_cli.model.linsolve import factorize, installed_backends
+    from softtrack_cli.linsolve import factorize, installed_backends
 
     out: dict[str, object] = {}
     for name in installed_backends():
@@ -144,7 +144,7 @@ def gil_ratio(solve, B: np.ndarray) -> float:
 
 def plant_period(mech, h: float, substeps: int, backend: str, k: int) -> float:
     """Seconds of one control period of the accurate plant with ``k`` columns."""
-    from softtrack_cli.simulate.plant import AccuratePlant
+    from softtrack_cli.model.plant import AccuratePlant
 
     with AccuratePlant(mech.M, mech.D, mech.K, mech.H, h, substeps=substeps, backend=backend,
                        rayleigh=(mech.rayleigh_mass, mech.rayleigh_stiffness)) as plant:
@@ -155,7 +155,7 @@ def plant_period(mech, h: float, substeps: int, backend: str, k: int) -> float:
 
 
 def run_matrix(label: str, A: sp.csc_matrix, repeats: int, plant_args=None) -> None:
-    from softtrack_cli.model.linsolve import factorize
+    from softtrack_cli.linsolve import factorize
 
     n = A.shape[0]
     L = sp.tril(A)
@@ -189,7 +189,7 @@ def main() -> None:
                     help="mesh.trunk.refinement values (1.0: the default trunk)")
     ap.add_argument("--repeats", type=int, default=3, help="factorisations per backend")
     args = ap.parse_args()
-    from softtrack_cli.model.linsolve import BACKEND_VARIABLE, installed_backends, resolve_backend
+    from softtrack_cli.linsolve import BACKEND_VARIABLE, installed_backends, resolve_backend
 
     print(f"backends installed: {', '.join(installed_backends())}; 'auto' uses "
           f"{resolve_backend('auto')} for SPD matrices ({BACKEND_VARIABLE} chooses)")

@@ -26,7 +26,7 @@ def main() -> None:
     from softtrack_cli.fem.build import assemble_structure
     from softtrack_cli.fem.modal import natural_frequencies
     from softtrack_cli.mesh.trunk import TrunkParams, trunk_mesh
-    from softtrack_cli.model.linsolve import factorize
+    from softtrack_cli.linsolve import factorize
 
     print(f"{'el.':4} {'ref.':>5} {'vertices':>9} {'nodes':>8} {'DOFs':>8} {'nnz(K)':>10} {'mesh s':>7} "
           f"{'asm s':>7} {'factor s':>8} {'modes s':>8} {'f1 Hz':>8} {'f2 Hz':>8}")

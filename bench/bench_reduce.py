@@ -44,7 +44,7 @@ from softtrack_cli.fem.build import assemble_structure, model_from_structure
 from softtrack_cli.fem.modal import rayleigh_for_modes
 from softtrack_cli.mesh.trunk import TrunkParams, trunk_mesh
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
-from softtrack_cli.model.discretisation_gap import be_zoh_distance
+from softtrack_cli.reduction.discretisation_gap import be_zoh_distance
 from softtrack_cli.reduction.bt import balanced_bases, bt_reducer, gramian_factors
 from softtrack_cli.reduction.irka import irka
 from softtrack_cli.reduction.norms import h2_errors, impulse_response
@@ -266,7 +266,7 @@ def order_criterion(system, full, args, cache) -> None:
 
 def modal_distance(system, full, modes) -> None:
     """H2 distance between the BE and ZOH discretisations of the n lowest modes
-    (``softtrack_cli.model.discretisation_gap``)."""
+    (``softtrack_cli.reduction.discretisation_gap``)."""
     if not modes:
         return
     print("\nH2 distance between backward-Euler and ZOH discretisations of the full model (modal)")

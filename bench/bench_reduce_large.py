@@ -81,7 +81,7 @@ def worker(args: argparse.Namespace) -> None:
     import softtrack_cli.model.descriptor as descriptor
     from softtrack_cli.fem.modal import natural_frequencies
     from softtrack_cli.errors import NumericalError
-    from softtrack_cli.model.linsolve import HAVE_CHOLMOD
+    from softtrack_cli.linsolve import HAVE_CHOLMOD
     from softtrack_cli.reduction.irka import irka, modal_basis
     from softtrack_cli.reduction.norms import dense_h2_norm, impulse_response
     from softtrack_cli.reduction.projection import project_backward_euler, reduced_outputs
@@ -265,7 +265,7 @@ def cholmod_ordered_lu(S, t0: float):
     from sksparse.cholmod import analyze
 
     from softtrack_cli.errors import NumericalError
-    from softtrack_cli.model.linsolve import Factor
+    from softtrack_cli.linsolve import Factor
 
     a = time.perf_counter()
     perm = analyze(sp.csc_matrix(S)).P()

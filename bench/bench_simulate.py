@@ -60,7 +60,7 @@ def best_of(fn, repeats: int) -> float:
 
 def push_force_for(mech, target_mm: float, axis: int = 0) -> float:
     """Static tip force (N) along ``axis`` that moves the tip by ``target_mm`` (open cables)."""
-    from softtrack_cli.model.linsolve import factorize
+    from softtrack_cli.linsolve import factorize
     import scipy.sparse as sp
 
     L = point_load(mech)

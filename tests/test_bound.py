@@ -28,7 +28,7 @@ from softtrack_cli.bound.workspace import marker_rows, static_output_gain, tip_w
 from softtrack_cli.errors import ConfigError, DesignImpossibleError
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
 from softtrack_cli.reduction.types import ReducedModel
-from softtrack_cli.simulate.plant import AccuratePlant
+from softtrack_cli.model.plant import AccuratePlant
 
 H_STEP = 0.04
 

@@ -320,7 +320,7 @@ import json, os, sys
 from softtrack_cli.threads import thread_limits
 with thread_limits():
     import numpy as np, scipy.sparse as sp
-    from softtrack_cli.model.linsolve import factorize
+    from softtrack_cli.linsolve import factorize
     A = sp.random(300, 300, 0.02, format="csc", random_state=1)
     factorize(sp.csc_matrix(A @ A.T + 10 * sp.identity(300)), spd=True).solve(np.ones((300, 2)))
     from threadpoolctl import threadpool_info

@@ -500,7 +500,7 @@ def test_impulse_response_plant_reproduces_the_stepped_plant(loop, limits, kind)
 def _bound_prefix(mech, red, periods: int, **plant_options):
     """The cable columns' impulse response as stage bound computes it (method "impulse")."""
     from softtrack_cli.bound.residual import simulate_projected
-    from softtrack_cli.simulate.plant import AccuratePlant
+    from softtrack_cli.model.plant import AccuratePlant
 
     sim = AccuratePlant.from_mechanical(mech, H, **plant_options)
     U = np.random.default_rng(3).uniform(0.0, 0.1, size=(periods, mech.m, mech.m + 2))

@@ -38,7 +38,7 @@ from softtrack_cli.mesh.box import beam_body, box_mesh
 from softtrack_cli.mesh.types import BodyMesh
 from softtrack_cli.simulate.closed_loop import FullOrderPlant, region_load
 from softtrack_cli.simulate.nonlinear_plant import CorotationalPlant, CorotationalStepper, NewtonFailure
-from softtrack_cli.simulate.plant import AccuratePlant
+from softtrack_cli.model.plant import AccuratePlant
 
 H = 0.04  # s
 YOUNG, NU, RHO = 450e3, 0.45, 1070.0

@@ -7,7 +7,7 @@ import pytest
 import scipy.linalg as sla
 
 from softtrack_cli.model.descriptor import DiscreteSystem
-from softtrack_cli.model.discretisation_gap import be_zoh_distance, modal_discretisations
+from softtrack_cli.reduction.discretisation_gap import be_zoh_distance, modal_discretisations
 from softtrack_cli.reduction.norms import dense_h2_norm
 
 from test_descriptor import chain_model, dense_AB

@@ -31,7 +31,7 @@ from softtrack_cli.fem.outputs import (
 from softtrack_cli.mesh.box import beam_body, box_mesh
 from softtrack_cli.mesh.quality import signed_volumes
 from softtrack_cli.mesh.types import BodyMesh, Cable, Marker
-from softtrack_cli.model.linsolve import factorize
+from softtrack_cli.linsolve import factorize
 
 E_Y, NU, RHO = 450e3, 0.45, 1070.0
 

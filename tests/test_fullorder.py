@@ -34,7 +34,7 @@ from softtrack_cli.lmi.observer import design_observer
 from softtrack_cli.lmi.reference import decoupled_reference
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
 from softtrack_cli.reduction.types import ReducedModel
-from softtrack_cli.simulate.plant import AccuratePlant
+from softtrack_cli.model.plant import AccuratePlant
 
 from chain_models import balanced_zoh
 

@@ -10,8 +10,8 @@ import scipy.sparse as sp
 from softtrack_cli.errors import ConfigError, NumericalError
 from softtrack_cli.fem.build import build_mechanical_model
 from softtrack_cli.mesh.box import beam_body
-from softtrack_cli.model import linsolve
-from softtrack_cli.model.linsolve import BACKEND_VARIABLE, factorize, installed_backends, resolve_backend
+from softtrack_cli import linsolve
+from softtrack_cli.linsolve import BACKEND_VARIABLE, factorize, installed_backends, resolve_backend
 
 BACKENDS = installed_backends()
 CHOLESKY = [b for b in BACKENDS if b != "splu"]

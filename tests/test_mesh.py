@@ -13,7 +13,7 @@ import trimesh
 from scipy.spatial import Delaunay
 
 from softtrack_cli.errors import ConfigError, InputError
-from softtrack_cli.mesh.export import export_body
+from softtrack_cli.export.mesh_files import export_body
 from softtrack_cli.mesh.importers import import_body_mesh, read_tet_mesh
 from softtrack_cli.mesh.locate import MeshLocator, locate_points, locate_points_masked, points_inside
 from softtrack_cli.mesh.quality import boundary_faces, check_mesh, drop_unused_nodes

@@ -425,7 +425,7 @@ def test_p2_model_end_to_end_on_the_trunk(coarse_trunk):
     assert p2.n > 5 * p1.n and p2.m == p1.m and p2.C_m.shape[0] == p1.C_m.shape[0]
     # the cable rows of C are the rows of H, and a pulled cable bends the tip towards itself
     assert abs(p2.C_m[3:] - p2.H).max() == 0
-    from softtrack_cli.model.linsolve import factorize
+    from softtrack_cli.linsolve import factorize
 
     q = factorize(p2.K, spd=True).solve(p2.H[[0]].T.toarray()[:, 0])
     tip = p2.C_m[:3] @ q
@@ -438,7 +438,7 @@ def test_p2_model_end_to_end_on_the_trunk(coarse_trunk):
 def test_p2_paraview_file_round_trips_as_tetra10(tmp_path, coarse_trunk):
     import meshio
 
-    from softtrack_cli.mesh.export import atomic_write_mesh, body_to_meshio_quadratic
+    from softtrack_cli.export.mesh_files import atomic_write_mesh, body_to_meshio_quadratic
 
     qt = body_quadratic_tets(coarse_trunk)
     path = atomic_write_mesh(body_to_meshio_quadratic(coarse_trunk), tmp_path / "p2.vtu")

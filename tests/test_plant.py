@@ -7,7 +7,7 @@ import pytest
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from softtrack_cli.simulate.plant import (
+from softtrack_cli.model.plant import (
     AccuratePlant,
     ParameterError,
     PlantState,

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 from softtrack_cli.errors import InputError
-from softtrack_cli.model.linsolve import installed_backends
-from softtrack_cli.simulate import plant as plant_module
+from softtrack_cli.linsolve import installed_backends
+from softtrack_cli.model import plant as plant_module
 from softtrack_cli.simulate.closed_loop import (
     ActuatorLimits,
     FullOrderPlant,
@@ -33,7 +33,7 @@ from softtrack_cli.simulate.closed_loop import (
     force_directions,
     region_load,
 )
-from softtrack_cli.simulate.plant import THREAD_MIN_WORK, AccuratePlant, column_blocks
+from softtrack_cli.model.plant import THREAD_MIN_WORK, AccuratePlant, column_blocks
 from softtrack_cli.simulate.scenarios import push_on_target, run_baseline, run_scenario, static_gain
 from test_closed_loop import H, PUSH_RADIUS, beam, build_loop
 

@@ -46,7 +46,7 @@ import scipy.sparse as sp
 
 from ..errors import DesignImpossibleError, InputError
 from ..reduction.types import ReducedModel
-from ..simulate.plant import ImpulsePrefix, ParameterError
+from ..model.plant import ImpulsePrefix, ParameterError
 
 #: B_r counts as rank-deficient when σ_min(B_r)/σ_max(B_r) is below this: projected input
 #: matrices that lose rank exactly (modal truncation with backward Euler, r < 2m) come out
@@ -233,7 +233,7 @@ def simulate_projected(
     ----------
     simulator : object
         Anything with ``nx`` (= 2n) and ``simulate(x0 (2n, k), inputs (T, m, k)) ->
-        (T+1, 2n, k)``, e.g. :class:`~softtrack_cli.simulate.plant.AccuratePlant` (which
+        (T+1, 2n, k)``, e.g. :class:`~softtrack_cli.model.plant.AccuratePlant` (which
         stage ``bound`` uses, method.md §8) or the design model
         :class:`~softtrack_cli.model.descriptor.DiscreteSystem`. When it also has
         ``iterate(x0, inputs)`` yielding one sampled state per period, the states are

@@ -33,7 +33,7 @@ from itertools import product
 import numpy as np
 
 from ..fem.types import TensionLimits
-from ..simulate.plant import ParameterError
+from ..model.plant import ParameterError
 
 #: At most this many corners are simulated by default: all 2^m corners up to m = 6 cables;
 #: beyond, a deterministic subset (see :func:`box_corners`).

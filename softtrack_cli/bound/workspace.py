@@ -26,8 +26,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import InputError
-from ..model.linsolve import factorize
-from ..simulate.plant import ParameterError
+from ..linsolve import factorize
+from ..model.plant import ParameterError
 from .sampling import TensionBox
 
 #: Corners of the tension box evaluated exactly for the static radius up to this many cables

@@ -83,7 +83,7 @@ def operating_point(mech: Any, backend: str = "auto") -> tuple[np.ndarray, np.nd
     ----------
     mech : MechanicalModel
     backend : str
-        Factorisation backend (:func:`~softtrack_cli.model.linsolve.factorize`).
+        Factorisation backend (:func:`~softtrack_cli.linsolve.factorize`).
 
     Returns
     -------
@@ -92,7 +92,7 @@ def operating_point(mech: Any, backend: str = "auto") -> tuple[np.ndarray, np.nd
     lam0 = np.asarray(mech.pretension, float)
     if not np.any(lam0):
         return np.zeros(mech.C_m.shape[0]), np.zeros(mech.C_t.shape[0])
-    from ..model.linsolve import factorize
+    from ..linsolve import factorize
 
     fac = factorize(sp.csc_matrix(mech.K), spd=True, backend=backend)
     q0 = np.asarray(fac.solve(sp.csr_matrix(mech.H).T @ lam0)).reshape(-1)

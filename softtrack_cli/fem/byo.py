@@ -56,7 +56,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import InputError, NumericalError
-from ..model.linsolve import factorize, resolve_backend
+from ..linsolve import factorize, resolve_backend
 from .build import cable_tensions
 from .outputs import AXES, OutputCombination, OutputRows, build_output_matrix
 from .types import MechanicalModel

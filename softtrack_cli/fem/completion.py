@@ -116,7 +116,7 @@ def static_gains(
     G_H : (m, m) float, m/N
         Symmetric positive definite.
     """
-    from ..model.linsolve import factorize
+    from ..linsolve import factorize
 
     X = factorize(sp.csc_matrix(K), spd=True).solve(np.asarray(sp.csr_matrix(H).T.toarray()))
     G_t = np.asarray(sp.csr_matrix(C_t) @ X)

@@ -181,7 +181,7 @@ def model_figures(
     ModelFigures
         ``tip_displacement[i] = C K⁻¹ Hᵀ (λ0 + step e_i)``, one sparse factorisation of K.
     """
-    from ..model.linsolve import factorize
+    from ..linsolve import factorize
     from .modal import natural_frequencies
 
     freqs = natural_frequencies(K, M, n_modes).frequencies_hz

@@ -1216,7 +1216,7 @@ def _newton_static(body: CorotationalBody, lam: np.ndarray, u0: np.ndarray, s: f
     tangent is positive definite (the residual norm is not a merit: Newton's first step from
     rest may raise it tenfold and still converge).
     """
-    from ..model.linsolve import factorize
+    from ..linsolve import factorize
 
     dead = body.weight if load is None else body.weight + np.asarray(load, dtype=float).reshape(-1)
 

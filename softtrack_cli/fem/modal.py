@@ -3,7 +3,7 @@
 Solves ``K φ = ω² M φ`` for the eigenvalues nearest a shift ``σ`` (in ω², rad²/s²) by
 shift-invert Lanczos (``scipy.sparse.linalg.eigsh``), with the operator
 ``(K − σ M)⁻¹`` applied through one sparse factorisation from
-:func:`softtrack_cli.model.linsolve.factorize` (CHOLMOD when available: ``K − σM`` is SPD
+:func:`softtrack_cli.linsolve.factorize` (CHOLMOD when available: ``K − σM`` is SPD
 for ``σ`` below the lowest eigenvalue, which includes ``σ = 0`` once the body is clamped).
 The damping ratio of mode ``k`` under ``D = a_M M + a_K K`` is
 ``ζ_k = a_M / (2 ω_k) + a_K ω_k / 2``.
@@ -19,7 +19,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import NumericalError
-from ..model.linsolve import factorize
+from ..linsolve import factorize
 from .mass import rayleigh_damping_ratio
 
 Progress = Callable[[str, float], None]

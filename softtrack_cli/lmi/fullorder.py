@@ -42,7 +42,7 @@ import scipy.sparse.linalg as spla
 
 from ..errors import InputError, NumericalError
 from ..model.descriptor import DiscreteSystem
-from ..simulate.plant import AccuratePlant
+from ..model.plant import AccuratePlant
 from .loop import LoopDesign
 
 #: Eigenvalues asked of ARPACK: the dominant one and a few more, so that a cluster near the

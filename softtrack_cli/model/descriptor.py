@@ -39,7 +39,7 @@ import scipy.sparse.linalg as spla
 
 from ..errors import InputError, NumericalError
 from ..fem.types import MechanicalModel
-from .linsolve import Factor, factorize
+from ..linsolve import Factor, factorize
 
 #: |σ − 1| below this is treated as the DC point σ = 1 (the Schur complement of the pencil
 #: has a 1/(σ − 1) factor; below this distance the exact σ = 1 elimination is used instead).
@@ -272,7 +272,7 @@ class DiscreteSystem:
     ----------
     model : DescriptorModel
     backend : {"auto", "cholmod", "cvxopt", "splu"}
-        Sparse factorisation backend (``softtrack_cli.model.linsolve``). Complex shifted
+        Sparse factorisation backend (``softtrack_cli.linsolve``). Complex shifted
         systems always use SuperLU.
 
     Notes

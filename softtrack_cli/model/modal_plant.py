@@ -21,7 +21,7 @@ refined mesh, another element, another material): a 30 000-DOF model costs one s
 Lanczos run and one factorisation, after which its closed loop is a small dense matrix whose
 spectral radius is exact, and each scenario a small dense recursion. It needs Rayleigh damping;
 a model with a general damping matrix is refused (use the generalised-α plant,
-:mod:`softtrack_cli.simulate.plant`).
+:mod:`softtrack_cli.model.plant`).
 """
 
 from __future__ import annotations
@@ -136,7 +136,7 @@ class ModalPlant:
             More than :data:`MAX_MODES` modes are too slow to lump.
         """
         from ..fem.modal import natural_frequencies
-        from ..model.linsolve import factorize
+        from ..linsolve import factorize
 
         if not (np.isfinite(h) and h > 0):
             raise InputError(f"h must be positive, got {h!r}")

@@ -31,7 +31,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import ConfigError, NumericalError
-from ..model.linsolve import factorize
+from ..linsolve import factorize
 from .pod import left_basis_from_effective
 
 #: Relative accuracy asked of ARPACK for the eigenpairs (Ritz residual relative to |θ|);

@@ -47,7 +47,7 @@ only pull, so a cable can sit at ``λ_min`` or ``λ_max`` for a long time. Two p
   ``"none"``: the plain integrator (20), for comparison.
 
 Plants. :class:`FullOrderPlant` is the robot: the accurate generalised-α integration of the
-full M, D, K (default, :class:`~softtrack_cli.simulate.plant.AccuratePlant`) or the paper's
+full M, D, K (default, :class:`~softtrack_cli.model.plant.AccuratePlant`) or the paper's
 backward-Euler descriptor model (option); an external force ``f = L_f F`` (``L_f`` (n, 3),
 ``F`` (3,) N) enters exactly like ``Hᵀu``, as extra input columns ``[H; (L_f B_F)ᵀ]``. ``B_F``
 (3, q) is an orthonormal basis of the force directions the plant will be pushed along
@@ -88,7 +88,7 @@ from ..runtime import (  # noqa: F401  (re-exported: simulate's names for them)
     clip_command,
 )
 from ..runtime import conditional_increment as _conditional_increment  # noqa: F401
-from .plant import ImpulsePrefix, PlantState, mechanical_energy
+from ..model.plant import ImpulsePrefix, PlantState, mechanical_energy
 
 #: Relative residual under which the tracked rows are taken as combinations of the
 #: measured rows (``C_t = T C_m``), so that measurement noise reaches the tracked outputs
@@ -477,7 +477,7 @@ class FullOrderPlant:
         h : float, s
             Control period.
         substeps, rho_inf : optional
-            Defaults of :mod:`softtrack_cli.simulate.plant`.
+            Defaults of :mod:`softtrack_cli.model.plant`.
         backend : {"auto", "cholmod", "cvxopt", "splu"}
         load : (n, 3) sparse or None
             Load matrix of the external force (:func:`point_load`, :func:`region_load`).
@@ -487,12 +487,12 @@ class FullOrderPlant:
         W : (2n, r) float or None
             Reduced basis for ``x_r = Wᵀ x``.
         threads : int or None
-            Threads of the stepper (:class:`~softtrack_cli.simulate.plant.AccuratePlant`).
+            Threads of the stepper (:class:`~softtrack_cli.model.plant.AccuratePlant`).
         input_jump : {"exact", "filtered"} or None
             The acceleration jump at a period boundary (default
-            :data:`~softtrack_cli.simulate.plant.DEFAULT_INPUT_JUMP`).
+            :data:`~softtrack_cli.model.plant.DEFAULT_INPUT_JUMP`).
         """
-        from .plant import DEFAULT_INPUT_JUMP, DEFAULT_RHO_INF, DEFAULT_SUBSTEPS, AccuratePlant
+        from ..model.plant import DEFAULT_INPUT_JUMP, DEFAULT_RHO_INF, DEFAULT_SUBSTEPS, AccuratePlant
 
         B_in, basis = cls._input_matrix(mech, load, force_basis)
         stepper = AccuratePlant(

@@ -15,9 +15,9 @@ sampled state is ``x = (v, q)`` with ``q = u − u0``, as the linear model's (48
 the tangent model at ``u0`` (:func:`~softtrack_cli.fem.corotational.linearised_model`) with
 the filtered input jump.
 
-Integration. The generalised-α method of :class:`~softtrack_cli.simulate.plant.AccuratePlant`
+Integration. The generalised-α method of :class:`~softtrack_cli.model.plant.AccuratePlant`
 (Chung and Hulbert, coefficients from
-:func:`~softtrack_cli.simulate.plant.generalized_alpha_parameters`), the residual of (64)
+:func:`~softtrack_cli.model.plant.generalized_alpha_parameters`), the residual of (64)
 evaluated at the α-weighted state ::
 
     r(a_{n+1}) = M (a_{n+1−α_m} + a_M v_{n+1−α_f}) + f(u_{n+1−α_f}) + a_K K_R(R_n) v_{n+1−α_f}
@@ -32,7 +32,7 @@ overdamped modes at the cable ends, where velocities are large) is missing from 
 symmetric iteration matrix, and Newton's iteration stalled on the trunk.
 
 The input jump. At a period boundary the algorithmic acceleration jumps as in the linear
-plant with its *filtered* jump (:mod:`softtrack_cli.simulate.plant`, module notes):
+plant with its *filtered* jump (:mod:`softtrack_cli.model.plant`, module notes):
 ``a += (1 − α_m) Q S₀⁻¹ Qᵀ (H(u)ᵀ Δw_c + L_f B_F Δc)``, ``S₀`` the substep matrix at the
 equilibrium and ``Q`` the rotations of the nodes since then (below): a function of the state
 alone, not of the solver's history. The exact jump ``M⁻¹(…)`` drives the stiff modes at the
@@ -104,11 +104,11 @@ from ..fem.corotational import (
     solve_equilibrium,
 )
 from ..fem.types import MechanicalModel
-from ..model.linsolve import Factor, factorize
-from .plant import DEFAULT_RHO_INF, ParameterError, generalized_alpha_parameters
+from ..linsolve import Factor, factorize
+from ..model.plant import DEFAULT_RHO_INF, ParameterError, generalized_alpha_parameters
 
 #: Default substeps per control period of the nonlinear plant (module notes of
-#: :mod:`softtrack_cli.simulate.plant` for the linear plant's 20). Measured on the trunk
+#: :mod:`softtrack_cli.model.plant` for the linear plant's 20). Measured on the trunk
 #: (bench/bench_nonlinear.py): see method.md §10 for the accuracy against 20 substeps.
 DEFAULT_NONLINEAR_SUBSTEPS: int = 5
 
@@ -897,7 +897,7 @@ class CorotationalPlant:
         h : float, s
         substeps, rho_inf : optional
             Defaults :data:`DEFAULT_NONLINEAR_SUBSTEPS` and
-            :data:`~softtrack_cli.simulate.plant.DEFAULT_RHO_INF`.
+            :data:`~softtrack_cli.model.plant.DEFAULT_RHO_INF`.
         load : (n, 3) sparse or None
             Load matrix of the external force (``closed_loop.point_load``, ``region_load``).
         force_basis : (3, q) float or None

@@ -134,7 +134,7 @@ def check_on_model(design: LoopDesign, mech, h: float, scenarios, limits, *, nam
         sc = modal_spectral_radius(design, plant)
         freqs = plant.frequencies_hz[:6]
     else:
-        from .plant import AccuratePlant
+        from ..model.plant import AccuratePlant
 
         robot = AccuratePlant.from_mechanical(mech, h, substeps=substeps, rho_inf=rho_inf)
         sc = full_order_spectral_radius(design, robot, mech.C_m, mech.C_t)

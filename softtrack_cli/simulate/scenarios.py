@@ -464,7 +464,7 @@ def beyond_workspace(tracked_names: Sequence[str], G: np.ndarray, limits: Actuat
 # ----------------------------------------------------------------------------------------
 def static_gain(mech: MechanicalModel, backend: str = "auto") -> np.ndarray:
     """``G = C_t K⁻¹ Hᵀ``, (p_t, m) m/N: the full model's static response (one K factor)."""
-    from ..model.linsolve import factorize
+    from ..linsolve import factorize
 
     fac = factorize(sp.csc_matrix(mech.K), spd=True, backend=backend)
     X = np.asarray(fac.solve(sp.csr_matrix(mech.H).T.toarray()))

@@ -27,7 +27,7 @@ def reduced_from_artifact(artifact) -> ReducedModel:
 
 
 def impulse_payload(prefix) -> dict[str, Any]:
-    """An :class:`~softtrack_cli.simulate.plant.ImpulsePrefix` as artifact entries."""
+    """An :class:`~softtrack_cli.model.plant.ImpulsePrefix` as artifact entries."""
     return {"markov": prefix.markov, "energy": prefix.energy, "state": prefix.state.to_vector(),
             "substeps": int(prefix.substeps), "rho_inf": float(prefix.rho_inf)}
 
@@ -40,7 +40,7 @@ def impulse_from_artifact(artifact):
     -------
     ImpulsePrefix or None
     """
-    from ..simulate.plant import ImpulsePrefix, PlantState
+    from ..model.plant import ImpulsePrefix, PlantState
 
     if "cable_impulse" not in artifact.keys():
         return None
@@ -62,7 +62,7 @@ def compute(ctx: StageContext) -> StageOutput:
     from ..bound.sampling import TensionBox, workspace_inputs
     from ..bound.workspace import tip_workspace
     from ..model.descriptor import DescriptorModel, DiscreteSystem
-    from ..simulate.plant import AccuratePlant, ParameterError
+    from ..model.plant import AccuratePlant, ParameterError
     from .assemble_stage import mechanical_from_artifact
 
     section, plant_cfg = ctx.config.bound, ctx.config.plant

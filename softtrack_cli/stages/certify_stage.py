@@ -39,7 +39,7 @@ def compute(ctx: StageContext) -> StageOutput:
     from ..lmi.fullorder import full_order_spectral_radius
     from ..model.descriptor import DescriptorModel, DiscreteSystem
     from ..simulate.closed_loop import ActuatorLimits
-    from ..simulate.plant import AccuratePlant
+    from ..model.plant import AccuratePlant
     from ..simulate.scenarios import static_gain
     from .assemble_stage import mechanical_from_artifact
     from .scenario_setup import reference_coverage, shaped_scenarios
@@ -253,7 +253,7 @@ def _robot_radius(design, mech, h, cfg, plant_cfg):
     from ..errors import InputError
     from ..lmi.fullorder import full_order_spectral_radius, modal_spectral_radius
     from ..model.modal_plant import ModalPlant
-    from ..simulate.plant import AccuratePlant
+    from ..model.plant import AccuratePlant
 
     if cfg.spectral_method in ("auto", "modal"):
         try:

@@ -409,13 +409,13 @@ def compute(ctx: StageContext) -> StageOutput:
         body = with_mid_edge_nodes(body, section, file_index)
 
     def export_vtu() -> Path:
-        from ..mesh.export import export_body
+        from ..export.mesh_files import export_body
 
         volume, _attachments = export_body(body, ctx.out_dir / "mesh.vtu")
         return volume
 
     def export_vtu_p2() -> Path:
-        from ..mesh.export import atomic_write_mesh, body_to_meshio_quadratic
+        from ..export.mesh_files import atomic_write_mesh, body_to_meshio_quadratic
 
         return atomic_write_mesh(body_to_meshio_quadratic(body), ctx.out_dir / "mesh_p2.vtu")
 

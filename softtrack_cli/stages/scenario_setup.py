@@ -138,7 +138,7 @@ def scaled_simulate_section(config: PipelineConfig, mech, G, limits):
         return cfg, None
     compliance = None
     try:
-        from ..model.linsolve import factorize
+        from ..linsolve import factorize
         import scipy.sparse as sp
 
         Lf = point_load(mech)

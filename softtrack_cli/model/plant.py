@@ -95,7 +95,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import ConfigError, InputError
-from ..model.linsolve import Factor, factorize
+from ..linsolve import Factor, factorize
 
 #: Default spectral radius at infinity ρ∞: 0.8 damps the stiff FEM modes to about
 #: 0.8^10 ≈ 0.11 per control period with 10 substeps, while the damping ratio of the modes
@@ -400,7 +400,7 @@ class AccuratePlant:
     rho_inf : float in [0, 1]
         Spectral radius at infinity ``ρ∞`` (see :func:`generalized_alpha_parameters`).
     backend : {"auto", "cholmod", "cvxopt", "splu"}
-        Sparse factorisation backend (``softtrack_cli.model.linsolve``).
+        Sparse factorisation backend (``softtrack_cli.linsolve``).
     rayleigh : (a_M, a_K) or None, (1/s, s)
         When ``D = a_M M + a_K K`` (checked to ``RAYLEIGH_RTOL``), each substep needs one
         sparse product (with ``K``) instead of three, and ``S_α = c_M M + c_K K`` is formed

@@ -27,8 +27,8 @@ import numpy as np
 
 from ..artifacts import atomic_target
 from ..errors import InputError
-from .quality import element_quality
-from .types import BodyMesh
+from ..mesh.quality import element_quality
+from ..mesh.types import BodyMesh
 
 
 def atomic_write_mesh(mesh, path: str | Path) -> Path:

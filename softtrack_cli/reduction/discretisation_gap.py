@@ -27,9 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from ..reduction.irka import lowest_modes
-from ..reduction.norms import dense_h2_norm
-from .descriptor import DiscreteSystem
+from ..model.descriptor import DiscreteSystem
+from .irka import lowest_modes
+from .norms import dense_h2_norm
 
 #: Relative tolerance on ``φᵀDφ`` being diagonal (Rayleigh damping): a general damping
 #: matrix couples the modes and the block-diagonal construction would be wrong.

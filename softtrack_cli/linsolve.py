@@ -16,7 +16,7 @@ Backends, chosen by ``factorize(..., backend=...)``:
   is set, else the first installed backend of :data:`CHOLESKY_PREFERENCE`; SuperLU for
   complex matrices and for matrices not declared SPD, whatever the variable says.
 
-Only SuperLU releases the GIL while it solves (simulate/plant.py splits a step's columns
+Only SuperLU releases the GIL while it solves (model/plant.py splits a step's columns
 between threads for it); CHOLMOD through scikit-sparse or cvxopt holds it.
 """
 
@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import ConfigError, NumericalError
+from .errors import ConfigError, NumericalError
 
 try:  # optional fast backend (extra "fast": needs SuiteSparse headers to build)
     from sksparse.cholmod import cholesky as _cholmod_cholesky  # type: ignore
