@@ -70,6 +70,18 @@ def body_length(config: PipelineConfig) -> float | None:
     return None
 
 
+def not_covered(config: PipelineConfig) -> str | None:
+    """Why the nonlinear plant does not cover the config's robot, or None when it does.
+
+    The corotational plant needs the mesh (its elements, cables and markers): a model from
+    matrix files has no geometry to rotate.
+    """
+    if config.assemble.source != "mesh":
+        return ("the corotational plant needs the robot's mesh (its elements, cables and markers); "
+                "assemble.source 'files' brings matrices only: use the accurate linear plant")
+    return None
+
+
 def refusals(config: PipelineConfig) -> list[Refusal]:
     """Every config-only refusal of ``config`` (module docstring), in the config's order."""
     out: list[Refusal] = []
@@ -140,8 +152,6 @@ def refusals(config: PipelineConfig) -> list[Refusal]:
             out.append(Refusal(f"simulate -> trajectories -> [{i}] ({tr.name}) -> frequency",
                                f"{tr.frequency:g} Hz is not below the Nyquist frequency {nyq:g} Hz"))
     if sim.nonlinear:
-        from .stages.nonlinear_setup import not_covered
-
         reason = not_covered(config)
         if reason is not None:
             out.append(Refusal("simulate -> nonlinear", reason))

@@ -5,7 +5,8 @@ One home for how a config's mesh, material and linear model become a
 :class:`~softtrack_cli.simulate.nonlinear_plant.CorotationalPlant`: stage ``assemble`` (the
 tangent at the equilibrium), stage ``simulate`` (``simulate.nonlinear``: the plant, built once)
 and the benchmark call these, and map the typed errors of the numerics to config keys;
-:func:`not_covered` is also what the preflight refuses a config with.
+whether the nonlinear plant covers the config is the preflight's
+:func:`~softtrack_cli.preflight.not_covered`.
 """
 
 from __future__ import annotations
@@ -13,22 +14,11 @@ from __future__ import annotations
 from ..config import PipelineConfig
 from ..errors import ConfigError
 from ..fem.types import MechanicalModel
+from ..preflight import not_covered
 
 #: The name of the nonlinear plant (``simulate.nonlinear``; ``plant.kind`` of
 #: :class:`~softtrack_cli.simulate.nonlinear_plant.CorotationalPlant`).
 NONLINEAR = "corotational"
-
-
-def not_covered(config: PipelineConfig) -> str | None:
-    """Why the nonlinear plant does not cover the config's robot, or None when it does.
-
-    The corotational plant needs the mesh (its elements, cables and markers): a model from
-    matrix files has no geometry to rotate.
-    """
-    if config.assemble.source != "mesh":
-        return ("the corotational plant needs the robot's mesh (its elements, cables and markers); "
-                "assemble.source 'files' brings matrices only: use the accurate linear plant")
-    return None
 
 
 def covered(config: PipelineConfig, where: str) -> None:
@@ -38,7 +28,7 @@ def covered(config: PipelineConfig, where: str) -> None:
     ------
     ConfigError
         Located at ``where`` (the key that asked for the nonlinear plant), with
-        :func:`not_covered`'s reason.
+        :func:`~softtrack_cli.preflight.not_covered`'s reason.
     """
     reason = not_covered(config)
     if reason is not None:
