@@ -65,7 +65,9 @@ def run(args) -> None:
     from softtrack_cli.artifacts import artifact_path, open_artifact
     from softtrack_cli.config import load_config
     from softtrack_cli.fem.corotational import polar_rotations, solve_equilibrium
-    from softtrack_cli.simulate.closed_loop import ActuatorLimits, FullOrderPlant, force_directions, point_load
+    from softtrack_cli.model.loads import force_directions, point_load
+    from softtrack_cli.simulate.closed_loop import ActuatorLimits
+    from softtrack_cli.simulate.loop_plants import FullOrderPlant
     from softtrack_cli.simulate.nonlinear_plant import DEFAULT_NONLINEAR_SUBSTEPS, CorotationalPlant
     from softtrack_cli.simulate.scenarios import run_scenario, static_gain
     from softtrack_cli.stages.assemble_stage import mechanical_from_artifact

@@ -28,14 +28,9 @@ import numpy as np
 
 from softtrack_cli.artifacts import artifact_path, open_artifact
 from softtrack_cli.threads import thread_limits
-from softtrack_cli.simulate.closed_loop import (
-    ActuatorLimits,
-    FullOrderPlant,
-    ImpulseResponsePlant,
-    force_directions,
-    point_load,
-    simulate_closed_loop,
-)
+from softtrack_cli.model.loads import force_directions, point_load
+from softtrack_cli.simulate.closed_loop import ActuatorLimits, simulate_closed_loop
+from softtrack_cli.simulate.loop_plants import FullOrderPlant, ImpulseResponsePlant
 from softtrack_cli.simulate.metrics import scenario_metrics
 from softtrack_cli.simulate.scenarios import (
     point_to_point,

@@ -27,18 +27,14 @@ from softtrack_cli.lmi.observer import design_observer, orthonormal_complement
 from softtrack_cli.lmi.reference import decoupled_reference, zoh
 from softtrack_cli.mesh.box import beam_body
 from softtrack_cli.reduction.types import ReducedModel
+from softtrack_cli.model.loads import Push, point_load, region_load
 from softtrack_cli.simulate.closed_loop import (
     ActuatorLimits,
-    FullOrderPlant,
-    ImpulseResponsePlant,
-    Push,
-    ReducedPlant,
     anti_windup_gain,
-    point_load,
-    region_load,
     simulate_closed_loop,
     simulate_open_loop,
 )
+from softtrack_cli.simulate.loop_plants import FullOrderPlant, ImpulseResponsePlant, ReducedPlant
 from softtrack_cli.simulate.metrics import scenario_metrics
 from softtrack_cli.simulate.scenarios import (
     beyond_workspace,

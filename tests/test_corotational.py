@@ -36,7 +36,8 @@ from softtrack_cli.fem.elasticity import assemble_stiffness, free_dofs_from_fixe
 from softtrack_cli.fem.modal import rayleigh_for_modes
 from softtrack_cli.mesh.box import beam_body, box_mesh
 from softtrack_cli.mesh.types import BodyMesh
-from softtrack_cli.simulate.closed_loop import FullOrderPlant, region_load
+from softtrack_cli.model.loads import region_load
+from softtrack_cli.simulate.loop_plants import FullOrderPlant
 from softtrack_cli.simulate.nonlinear_plant import CorotationalPlant, CorotationalStepper, NewtonFailure
 from softtrack_cli.model.plant import AccuratePlant
 

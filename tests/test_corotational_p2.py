@@ -20,7 +20,8 @@ from softtrack_cli.fem.elasticity import free_dofs_from_fixed_nodes, restrict
 from softtrack_cli.fem.modal import rayleigh_for_modes
 from softtrack_cli.fem.p2 import assemble_stiffness_p2, body_quadratic_tets
 from softtrack_cli.mesh.box import beam_body
-from softtrack_cli.simulate.closed_loop import FullOrderPlant, region_load
+from softtrack_cli.model.loads import region_load
+from softtrack_cli.simulate.loop_plants import FullOrderPlant
 from softtrack_cli.simulate.nonlinear_plant import CorotationalPlant
 
 from test_corotational import assert_follows_the_elastica, rotation

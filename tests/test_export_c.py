@@ -24,11 +24,9 @@ from softtrack_cli.errors import InputError
 from softtrack_cli.export.bundle import build_bundle
 from softtrack_cli.export.c_code import write_c
 from softtrack_cli.runtime import Controller, conditional_projections
-from softtrack_cli.simulate.closed_loop import (
-    ActuatorLimits,
-    FullOrderPlant,
-    region_load,
-)
+from softtrack_cli.model.loads import region_load
+from softtrack_cli.simulate.closed_loop import ActuatorLimits
+from softtrack_cli.simulate.loop_plants import FullOrderPlant
 from softtrack_cli.simulate.scenarios import push_on_target, reference_input
 from test_closed_loop import H, build_loop  # noqa: E402
 from test_runtime import model_following_loop  # noqa: E402

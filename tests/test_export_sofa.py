@@ -26,7 +26,8 @@ import pytest
 from softtrack_cli.export.bundle import build_bundle
 from softtrack_cli.export.sofa import write_sofa
 from softtrack_cli.runtime import Controller, write_bundle
-from softtrack_cli.simulate.closed_loop import ActuatorLimits, FullOrderPlant
+from softtrack_cli.simulate.closed_loop import ActuatorLimits
+from softtrack_cli.simulate.loop_plants import FullOrderPlant
 from softtrack_cli.simulate.scenarios import point_to_point, shape_reference
 from test_closed_loop import H  # noqa: E402
 from test_runtime import model_following_loop  # noqa: E402

@@ -17,7 +17,7 @@ import scipy.sparse as sp
 from softtrack_cli.errors import InputError
 from softtrack_cli.lmi.fullorder import controller_blocks, modal_spectral_radius
 from softtrack_cli.model.modal_plant import ModalPlant
-from softtrack_cli.simulate.closed_loop import FullOrderPlant
+from softtrack_cli.simulate.loop_plants import FullOrderPlant
 from test_closed_loop import H, build_loop  # noqa: E402
 
 

@@ -14,8 +14,8 @@ from softtrack_cli.lmi.certificate import (build_closed_loop, certify_iss, loop_
 from softtrack_cli.lmi.controller import design_controller, verify_controller
 from softtrack_cli.lmi.observer import design_observer
 from softtrack_cli.lmi.reference import plant_reference
-from softtrack_cli.simulate.closed_loop import (ActuatorLimits, FullOrderPlant, ReducedPlant,
-                                                simulate_closed_loop)
+from softtrack_cli.simulate.closed_loop import ActuatorLimits, simulate_closed_loop
+from softtrack_cli.simulate.loop_plants import FullOrderPlant, ReducedPlant
 from softtrack_cli.simulate.scenarios import shape_reference
 from softtrack_cli.simulate.trajectories import figure8_path
 from softtrack_cli.simulate.scenarios import trajectory_scenario

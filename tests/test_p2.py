@@ -454,7 +454,7 @@ def test_p2_paraview_file_round_trips_as_tetra10(tmp_path, coarse_trunk):
 
 
 def test_push_loads_of_a_p2_model(coarse_trunk):
-    from softtrack_cli.simulate.closed_loop import point_load, region_load
+    from softtrack_cli.model.loads import point_load, region_load
 
     kwargs = dict(young_modulus=E_Y, poisson_ratio=NU, density=RHO, rayleigh_mass=1.0, rayleigh_stiffness=1e-3,
                   lumped_mass=True, measured=["tip"], tracked=["tip"], pretension=0.1, tension_min=0.0,

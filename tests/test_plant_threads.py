@@ -25,14 +25,9 @@ import pytest
 from softtrack_cli.errors import InputError
 from softtrack_cli.linsolve import installed_backends
 from softtrack_cli.model import plant as plant_module
-from softtrack_cli.simulate.closed_loop import (
-    ActuatorLimits,
-    FullOrderPlant,
-    ImpulseResponsePlant,
-    force_coordinates,
-    force_directions,
-    region_load,
-)
+from softtrack_cli.model.loads import force_coordinates, force_directions, region_load
+from softtrack_cli.simulate.closed_loop import ActuatorLimits
+from softtrack_cli.simulate.loop_plants import FullOrderPlant, ImpulseResponsePlant
 from softtrack_cli.model.plant import THREAD_MIN_WORK, AccuratePlant, column_blocks
 from softtrack_cli.simulate.scenarios import push_on_target, run_baseline, run_scenario, static_gain
 from test_closed_loop import H, PUSH_RADIUS, beam, build_loop

@@ -41,13 +41,12 @@ from softtrack_cli.runtime import (
 )
 from softtrack_cli.simulate.closed_loop import (
     ActuatorLimits,
-    FullOrderPlant,
-    ReducedPlant,
     _check_push,
     _check_run,
     _noise_model,
     simulate_closed_loop,
 )
+from softtrack_cli.simulate.loop_plants import FullOrderPlant, ReducedPlant
 from softtrack_cli.simulate.scenarios import (
     point_to_point,
     push_on_target,
@@ -131,7 +130,7 @@ def loop():
 @pytest.fixture(scope="module")
 def plant(loop):
     mesh, mech, red, _ = loop
-    from softtrack_cli.simulate.closed_loop import region_load
+    from softtrack_cli.model.loads import region_load
 
     load = region_load(mesh.nodes, mech.free_dofs, mesh.markers[0].point, 0.008)
     return FullOrderPlant.accurate(mech, H, load=load, W=red.W)

@@ -12,7 +12,8 @@ import pytest
 from scipy.optimize import linprog
 
 from softtrack_cli.errors import InputError
-from softtrack_cli.simulate.closed_loop import ActuatorLimits, ClosedLoopResult, Push
+from softtrack_cli.model.loads import Push
+from softtrack_cli.simulate.closed_loop import ActuatorLimits, ClosedLoopResult
 from softtrack_cli.simulate.metrics import (
     constant_segments,
     scenario_metrics,
@@ -182,7 +183,8 @@ def test_settling_time_and_push_metrics_on_synthetic_data():
 # ----------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def beam_loop():
-    from softtrack_cli.simulate.closed_loop import FullOrderPlant, region_load
+    from softtrack_cli.model.loads import region_load
+    from softtrack_cli.simulate.loop_plants import FullOrderPlant
 
     mesh, mech, red, design = build_loop()
     load = region_load(mesh.nodes, mech.free_dofs, mesh.markers[0].point, PUSH_RADIUS)

@@ -122,7 +122,7 @@ class ModalPlant:
             equal to ``a_M M + a_K K``.
         h : float, s
         load : (n, 3) sparse or None
-            The push's load matrix (:func:`~softtrack_cli.simulate.closed_loop.point_load`).
+            The push's load matrix (:func:`~softtrack_cli.model.loads.point_load`).
         force_basis : (3, q) float or None
             Orthonormal load directions (default: all three when a load is given).
         tol : float
@@ -196,14 +196,14 @@ class ModalPlant:
                    n_force=int(basis.shape[1]), force_basis=basis,
                    frequencies_hz=np.sqrt(w2k) / (2 * np.pi), tol=float(tol))
 
-    # --- the LoopPlant protocol of simulate/closed_loop.py --------------------------------
+    # --- the LoopPlant protocol of simulate/loop_plants.py --------------------------------
     def initial(self) -> np.ndarray:
         """Rest."""
         return np.zeros(self.A.shape[0])
 
     def step(self, state: np.ndarray, u: np.ndarray, force: np.ndarray | None = None) -> np.ndarray:
         """One period with the cables' ``u`` and the external force (3,) N held."""
-        from ..simulate.closed_loop import force_coordinates
+        from .loads import force_coordinates
 
         w = np.concatenate([np.asarray(u, float).reshape(-1),
                             force_coordinates(self.force_basis, force, "modal plant step")])

@@ -244,7 +244,7 @@ class ImpulsePrefix:
 
     Column ``i`` is the response to a unit input ``i`` held over the first period, from rest
     (the pulse stage ``bound`` superposes, and the cable columns of
-    :class:`~softtrack_cli.simulate.closed_loop.ImpulseResponsePlant`).
+    :class:`~softtrack_cli.simulate.loop_plants.ImpulseResponsePlant`).
 
     Attributes
     ----------

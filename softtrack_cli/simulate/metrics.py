@@ -44,7 +44,8 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import InputError
-from .closed_loop import ClosedLoopResult, Push
+from ..model.loads import Push
+from .closed_loop import ClosedLoopResult
 
 #: Settling band: 2 % of the move (the issue's 2 % settling time).
 SETTLING_BAND = 0.02

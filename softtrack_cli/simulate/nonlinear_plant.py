@@ -7,7 +7,7 @@ Equations of motion on the free DOFs, ``u`` the displacements from rest
 
 with the held inputs ``w = (w_c, c)``: the cable input ``w_c = λ − λ0`` (m,) N and the
 coordinates ``c = B_Fᵀ F`` of an external force (as in
-:class:`~softtrack_cli.simulate.closed_loop.FullOrderPlant`; the push is a dead load, its
+:class:`~softtrack_cli.simulate.loop_plants.FullOrderPlant`; the push is a dead load, its
 direction does not turn with the body). The motion is measured from the equilibrium ``u0``
 under ``λ0`` and gravity (:func:`~softtrack_cli.fem.corotational.solve_equilibrium`): the
 sampled state is ``x = (v, q)`` with ``q = u − u0``, as the linear model's (48), so at
@@ -831,7 +831,7 @@ class CorotationalStepper:
 
 
 class CorotationalPlant:
-    """The nonlinear robot as a :class:`~softtrack_cli.simulate.closed_loop.LoopPlant`.
+    """The nonlinear robot as a :class:`~softtrack_cli.simulate.loop_plants.LoopPlant`.
 
     Build it with :meth:`build`. Its outputs are those of the deformed body, in the rows of
     the model's ``C_m``, ``C_t``: ``y = T (b(u) − b(u0))`` with ``b`` the marker
@@ -899,9 +899,9 @@ class CorotationalPlant:
             Defaults :data:`DEFAULT_NONLINEAR_SUBSTEPS` and
             :data:`~softtrack_cli.model.plant.DEFAULT_RHO_INF`.
         load : (n, 3) sparse or None
-            Load matrix of the external force (``closed_loop.point_load``, ``region_load``).
+            Load matrix of the external force (``model.loads.point_load``, ``region_load``).
         force_basis : (3, q) float or None
-            Orthonormal force directions carried (``closed_loop.force_directions``); None:
+            Orthonormal force directions carried (``model.loads.force_directions``); None:
             all three.
         W : (2n, r) float or None
         equilibrium : Equilibrium or None
@@ -952,7 +952,7 @@ class CorotationalPlant:
 
     def step(self, state: NonlinearState, u: np.ndarray, force: np.ndarray | None = None) -> NonlinearState:
         """One control period with ``u`` (m,) N and the external force (3,) N held."""
-        from .closed_loop import force_coordinates
+        from ..model.loads import force_coordinates
 
         c = force_coordinates(self.force_basis, force, "plant step")
         w = np.concatenate([np.asarray(u, float).reshape(-1), c])

@@ -114,7 +114,9 @@ def check_on_model(design: LoopDesign, mech, h: float, scenarios, limits, *, nam
     """
     from ..lmi.fullorder import full_order_spectral_radius, modal_spectral_radius
     from ..model.modal_plant import ModalPlant
-    from .closed_loop import FullOrderPlant, force_directions, point_load, simulate_closed_loop
+    from ..model.loads import force_directions, point_load
+    from .closed_loop import simulate_closed_loop
+    from .loop_plants import FullOrderPlant
     from .metrics import scenario_metrics
 
     runs = [s for s in scenarios if s.covered]

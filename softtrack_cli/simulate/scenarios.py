@@ -39,14 +39,8 @@ import scipy.sparse as sp
 from ..errors import InputError
 from ..fem.types import MechanicalModel
 from ..lmi.loop import LoopDesign
-from .closed_loop import (
-    ActuatorLimits,
-    ClosedLoopResult,
-    Push,
-    first_load_period,
-    simulate_closed_loop,
-    simulate_open_loop,
-)
+from ..model.loads import Push, first_load_period
+from .closed_loop import ActuatorLimits, ClosedLoopResult, simulate_closed_loop, simulate_open_loop
 
 #: Scenario kinds.
 KINDS = ("point-to-point", "push", "sinusoid", "beyond-workspace", "trajectory")
@@ -578,7 +572,7 @@ def impulse_horizons(scenarios: Sequence[Scenario]) -> tuple[int, int]:
     load_horizon : int
         The most periods from a push's first sample to the end of its scenario (0: no push);
         the load columns' ``Y_j`` are used that far only (:class:`~softtrack_cli.simulate.
-        closed_loop.ImpulseResponsePlant`).
+        loop_plants.ImpulseResponsePlant`).
     """
     horizon = max((sc.T for sc in scenarios), default=0)
     load_horizon = 0

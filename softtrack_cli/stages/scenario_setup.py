@@ -128,7 +128,7 @@ def scaled_simulate_section(config: PipelineConfig, mech, G, limits):
     a tenth of its quasi-static reach (simulate/scenarios.py ``robot_scaled_targets``), not the
     trunk's 5 mm: a robot whose reach is elsewhere never starts with unreachable targets.
     """
-    from ..simulate.closed_loop import point_load
+    from ..model.loads import point_load
     from ..simulate.scenarios import robot_scaled_targets
 
     cfg = config.simulate

@@ -52,7 +52,9 @@ def _continues_bound(config: PipelineConfig) -> bool:
 
 def compute(ctx: StageContext) -> StageOutput:
     from ..errors import InputError
-    from ..simulate.closed_loop import ActuatorLimits, FullOrderPlant, ImpulseResponsePlant, force_directions, point_load
+    from ..model.loads import force_directions, point_load
+    from ..simulate.closed_loop import ActuatorLimits
+    from ..simulate.loop_plants import FullOrderPlant, ImpulseResponsePlant
     from ..simulate.metrics import scenario_metrics
     from ..simulate.scenarios import impulse_horizons, run_baseline, run_scenario, static_gain
     from .assemble_stage import mechanical_from_artifact

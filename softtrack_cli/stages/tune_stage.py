@@ -137,7 +137,7 @@ def refined_spec(config: PipelineConfig):
 def _other_plants(ctx: StageContext, mech, h: float, basis, marker: str) -> list[tuple[str, Any]]:
     """The other models' exact sampled plants (names and sampling checked against the robot)."""
     from ..model.modal_plant import ModalPlant
-    from ..simulate.closed_loop import point_load
+    from ..model.loads import point_load
     from ..simulate.robustness import match_names
     from .other_models import other_models
 
@@ -186,7 +186,8 @@ def prepare(ctx: StageContext, progress=None):
     """
     from ..lmi.certificate import reference_state_gain
     from ..model.modal_plant import ModalPlant
-    from ..simulate.closed_loop import ActuatorLimits, force_directions, point_load
+    from ..model.loads import force_directions, point_load
+    from ..simulate.closed_loop import ActuatorLimits
     from ..simulate.scenarios import static_gain
     from ..tune.evaluate import Problem
     from .assemble_stage import mechanical_from_artifact
