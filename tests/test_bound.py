@@ -223,7 +223,7 @@ def test_batches_and_streaming_match_stored_trajectories(sweep):
     streamed = simulate_projected(plant, sweep.inputs, red, model.C_m, model.C_t, method="direct", batch_size=5)
     assert np.allclose(streamed.reduced_states, stored.reduced_states, rtol=1e-12, atol=1e-16)
     assert np.allclose(streamed.measured, stored.measured, rtol=1e-12, atol=1e-16)
-    system = DiscreteSystem(model, backend="splu")  # no iterate(): batched simulate()
+    system = DiscreteSystem(model, backend="splu")  # the design model streams too (iterate)
     a = simulate_projected(system, sweep.inputs, red, model.C_m, model.C_t, method="direct", batch_size=4)
     b = project_states(system.simulate(np.zeros((model.nx, sweep.k)), sweep.inputs), sweep.inputs, red,
                        model.C_m, model.C_t)

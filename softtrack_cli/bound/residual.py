@@ -22,8 +22,8 @@ relative to ``max_k ‖C x_k‖``) is reported beside it, for the measured and t
 Memory and cost. Only ``x_r`` (r per sample), the outputs and ``‖x‖`` are kept.
 :func:`simulate_projected` has two exact ways to get them:
 
-- ``"direct"``: simulate the k trajectories (in batches sized to a memory budget; a plant
-  that can ``iterate`` is reduced sample by sample and its full states are never stored);
+- ``"direct"``: simulate the k trajectories (in batches sized to a memory budget, reduced
+  sample by sample as the simulator iterates: their full states are never stored);
   cost ``T`` periods with k right-hand sides per solve.
 - ``"impulse"`` (from rest): the plant is linear and time-invariant, so with the impulse
   response ``X_i`` (2n × m, the state ``i + 1`` periods after a unit input at ``t = 0``) every
@@ -47,16 +47,18 @@ import scipy.sparse as sp
 from ..errors import DesignImpossibleError, InputError
 from ..reduction.types import ReducedModel
 from ..model.plant import ImpulsePrefix, ParameterError
+from ..model.simulator import Simulator
 
 #: B_r counts as rank-deficient when σ_min(B_r)/σ_max(B_r) is below this: projected input
 #: matrices that lose rank exactly (modal truncation with backward Euler, r < 2m) come out
 #: at 1e-15–1e-13; a genuine but weak direction is far above.
 B_RANK_RTOL: float = 1e-9
 
-#: Full states held at once when a simulator cannot stream (bytes): (T+1)·2n·k_batch·8.
+#: Memory the full-order simulation may hold at once (bytes): the impulse response 𝒳
+#: (2n·m·T·8) or a batch's work arrays (:data:`STREAM_WORK_ARRAYS`).
 MEMORY_BUDGET_BYTES: int = 512 * 2**20
 
-#: Work arrays a streaming plant holds per trajectory column, in units of n floats
+#: Work arrays a plant holds per trajectory column while it iterates, in units of n floats
 #: (v, q, ã, the right-hand side, predictors, the sampled x): used to size batches.
 STREAM_WORK_ARRAYS: int = 12
 
@@ -216,7 +218,7 @@ def project_states(
 
 
 def simulate_projected(
-    simulator,
+    simulator: Simulator,
     inputs: np.ndarray,
     reduced: ReducedModel,
     C_m: sp.spmatrix | np.ndarray,
@@ -231,13 +233,12 @@ def simulate_projected(
 
     Parameters
     ----------
-    simulator : object
-        Anything with ``nx`` (= 2n) and ``simulate(x0 (2n, k), inputs (T, m, k)) ->
-        (T+1, 2n, k)``, e.g. :class:`~softtrack_cli.model.plant.AccuratePlant` (which
-        stage ``bound`` uses, method.md §8) or the design model
-        :class:`~softtrack_cli.model.descriptor.DiscreteSystem`. When it also has
-        ``iterate(x0, inputs)`` yielding one sampled state per period, the states are
-        reduced as they are produced and never stored.
+    simulator : Simulator
+        :class:`~softtrack_cli.model.plant.AccuratePlant` (which stage ``bound`` uses,
+        method.md §8) or the design model
+        :class:`~softtrack_cli.model.descriptor.DiscreteSystem`. Its sampled states are
+        reduced as :meth:`~softtrack_cli.model.simulator.Simulator.iterate` produces them,
+        never stored.
     inputs : (T, m, k) float, N
     reduced : ReducedModel
     C_m, C_t : (p_m, n), (p_t, n)
@@ -283,9 +284,8 @@ def simulate_projected(
             X0 = np.repeat(X0, k, axis=1)
         if X0.shape[1] != k:
             raise InputError(f"bound: x0 has {X0.shape[1]} columns, inputs have {k} trajectories")
-    streaming = hasattr(simulator, "iterate")
     if batch_size is None:
-        per_column = (STREAM_WORK_ARRAYS * nx // 2 if streaming else (T + 1) * nx) * 8
+        per_column = STREAM_WORK_ARRAYS * nx // 2 * 8
         batch_size = max(1, min(k, MEMORY_BUDGET_BYTES // max(per_column, 1)))
     elif isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
         raise ParameterError("batch_size", f"must be an integer ≥ 1, got {batch_size!r}")
@@ -294,49 +294,37 @@ def simulate_projected(
     for j0 in range(0, k, batch_size):
         cols = slice(j0, min(k, j0 + batch_size))
         kb = cols.stop - cols.start
-        if streaming:
-            for t, x in enumerate(simulator.iterate(X0[:, cols], U[:, :, cols])):
-                proj.add(t, cols, np.asarray(x).reshape(nx, kb))
-                if progress is not None and t % 50 == 0:
-                    progress("bound: full-order simulation", (done + kb * t / (T + 1)) / k)
-        else:
-            states = simulator.simulate(X0[:, cols], U[:, :, cols])
-            for t in range(T + 1):
-                proj.add(t, cols, np.asarray(states[t]).reshape(nx, kb))
-            del states
+        for t, x in enumerate(simulator.iterate(X0[:, cols], U[:, :, cols])):
+            proj.add(t, cols, np.asarray(x).reshape(nx, kb))
+            if progress is not None and t % 50 == 0:
+                progress("bound: full-order simulation", (done + kb * t / (T + 1)) / k)
         done += kb
         if progress is not None:
             progress("bound: full-order simulation", done / k)
     return ProjectedTrajectories(proj.xr, U, proj.norm, proj.ym, proj.yt, float(reduced.h))
 
 
-def _impulse_projection(simulator, U: np.ndarray, proj: _Projector, progress) -> ImpulsePrefix | None:
+def _impulse_projection(simulator: Simulator, U: np.ndarray, proj: _Projector,
+                        progress) -> ImpulsePrefix | None:
     """Fill ``proj`` for trajectories from rest by convolution with the impulse response.
 
-    Returns the response as an :class:`ImpulsePrefix` when the simulator exposes its
-    internal state (``zero_state``, ``step``, ``sample``, ``energy``: the accurate plant),
-    else None.
+    Returns the response as the simulator's
+    :meth:`~softtrack_cli.model.simulator.Simulator.impulse_prefix` (an
+    :class:`ImpulsePrefix` for the accurate plant, None for the design model).
     """
     T, m, k = U.shape
     nx, n = proj.nx, proj.n
     pulses = np.zeros((T, m, m))
     pulses[0] = np.eye(m)
     Xall = np.empty((nx, T, m))  # 𝒳, column block i = X_i (state i+1 periods after the pulse)
-    stepping = all(hasattr(simulator, a) for a in ("zero_state", "step", "sample", "energy"))
-    state, energy = None, None
-    if stepping:
-        state = simulator.zero_state(m)
-        energy = np.empty((T, m))
-        for t in range(T):
-            state = simulator.step(state, pulses[t])
-            Xall[:, t] = simulator.sample(state)
-            energy[t] = simulator.energy(state)
-            if progress is not None and t % 25 == 0:
-                progress("bound: impulse response", t / T)
-    else:
-        states = simulator.simulate(np.zeros((nx, m)), pulses)
-        Xall[:] = np.asarray(states[1:]).transpose(1, 0, 2)
-        del states
+    state = simulator.zero_state(m)
+    energy = np.empty((T, m))
+    for t in range(T):
+        state = simulator.step(state, pulses[t])
+        Xall[:, t] = simulator.sample(state)
+        energy[t] = simulator.energy(state)
+        if progress is not None and t % 25 == 0:
+            progress("bound: impulse response", t / T)
     # Markov parameters of x_r and of the outputs: (T, r, m), (T, p, m)
     Xr = np.einsum("ij,jtm->tim", proj.Wt, Xall)
     flat = Xall.reshape(nx, T * m)
@@ -366,12 +354,8 @@ def _impulse_projection(simulator, U: np.ndarray, proj: _Projector, progress) ->
         proj.norm[1:, cols] = np.linalg.norm(z, axis=1)
     if progress is not None:
         progress("bound: impulse response", 1.0)
-    if not stepping:
-        return None
     # the rows of ImpulseResponsePlant: [C_m q; C_t q; W_rᵀ x]
-    rows = np.concatenate([Ym, Yt, Xr], axis=1)
-    return ImpulsePrefix(markov=rows, energy=energy, state=state, substeps=int(simulator.substeps),
-                         rho_inf=float(simulator.rho_inf))
+    return simulator.impulse_prefix(np.concatenate([Ym, Yt, Xr], axis=1), energy, state)
 
 
 def complement_basis(B_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

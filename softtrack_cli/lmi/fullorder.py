@@ -41,8 +41,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import InputError, NumericalError
-from ..model.descriptor import DiscreteSystem
-from ..model.plant import AccuratePlant
+from ..model.simulator import Simulator
 from .loop import LoopDesign
 
 #: Eigenvalues asked of ARPACK: the dominant one and a few more, so that a cluster near the
@@ -124,12 +123,14 @@ class FullOrderLoop:
     Parameters
     ----------
     design : LoopDesign
-    plant : DiscreteSystem or AccuratePlant
-        The backward-Euler design model (state ``x = (v, q)``, 2n) or the accurate
-        sampled-data plant (internal state ``z = (v, q, ã)``, 3n).
+    plant : Simulator
+        The backward-Euler design model (internal state ``x = (v, q)``, 2n) or the accurate
+        sampled-data plant (internal state ``z = (v, q, ã)``, 3n): one control period is
+        its :meth:`~softtrack_cli.model.simulator.Simulator.period_map`.
     C_m : (p_m, n) sparse, optional
-        Full-order measured rows on ``q`` (default: the descriptor model's, for a
-        ``DiscreteSystem``; required for an ``AccuratePlant``).
+        Full-order measured rows on ``q`` (default: the plant's own
+        :meth:`~softtrack_cli.model.simulator.Simulator.output_rows`; required when it has
+        none, as the accurate plant).
     C_t : (p_t, n) sparse, optional
         Full-order tracked rows on ``q`` (same defaults).
 
@@ -142,30 +143,28 @@ class FullOrderLoop:
     shape : (int, int)
         ``(n_plant + n_c, n_plant + n_c)``.
     kind : str
-        ``"design-model"`` or ``"accurate"``.
+        The plant's ``kind``: ``"design-model"`` or ``"accurate"``.
     n_matvec : int
         Operator applications so far (columns counted).
     """
 
-    def __init__(self, design: LoopDesign, plant: DiscreteSystem | AccuratePlant,
+    def __init__(self, design: LoopDesign, plant: Simulator,
                  C_m: sp.spmatrix | None = None, C_t: sp.spmatrix | None = None) -> None:
+        if not isinstance(plant, Simulator):
+            raise InputError(f"full-order loop: unknown plant type {type(plant).__name__} "
+                             "(not a Simulator)")
         self.design = design
         self.plant = plant
-        if isinstance(plant, DiscreteSystem):
-            self.kind = "design-model"
-            n = plant.n
-            self.n_plant = 2 * n
-            C_m = plant.model.C_m if C_m is None else C_m
-            C_t = plant.model.C_t if C_t is None else C_t
-        elif isinstance(plant, AccuratePlant):
-            self.kind = "accurate"
-            n = plant.n
-            self.n_plant = 3 * n
-            if C_m is None or C_t is None:
-                raise InputError("full-order loop on the accurate plant: pass the full-order "
+        self.kind = plant.kind
+        n = plant.n
+        self.n_plant = plant.n_internal
+        if C_m is None or C_t is None:
+            rows = plant.output_rows()
+            if rows is None:
+                raise InputError(f"full-order loop on the {plant.kind} plant: pass the full-order "
                                  "output rows C_m and C_t (on q) of the mechanical model")
-        else:
-            raise InputError(f"full-order loop: unknown plant type {type(plant).__name__}")
+            C_m = rows[0] if C_m is None else C_m
+            C_t = rows[1] if C_t is None else C_t
         self.n = n
         self.C_m = sp.csr_matrix(C_m, dtype=float)
         self.C_t = sp.csr_matrix(C_t, dtype=float)
@@ -207,10 +206,7 @@ class FullOrderLoop:
         b = self.blocks
         U = b.F @ c
         y = self._Cy @ xp[n:2 * n]
-        if self.kind == "design-model":
-            xp_new = self.plant.step(xp, U)
-        else:
-            xp_new = self.plant.period_map(xp, U)
+        xp_new = self.plant.period_map(xp, U)
         c_new = b.A_k @ c + b.B_k @ y
         self.n_matvec += X.shape[1]
         out = np.vstack([xp_new, c_new])
@@ -377,7 +373,7 @@ def modal_spectral_radius(design: LoopDesign, plant) -> "SpectralCheck":
                          wall_time_s=time.perf_counter() - t0)
 
 
-def full_order_spectral_radius(design: LoopDesign, plant: DiscreteSystem | AccuratePlant,
+def full_order_spectral_radius(design: LoopDesign, plant: Simulator,
                                C_m: sp.spmatrix | None = None, C_t: sp.spmatrix | None = None,
                                **kwargs) -> SpectralCheck:
     """Build :class:`FullOrderLoop` and return :func:`loop_spectral_radius` of it.
@@ -385,9 +381,10 @@ def full_order_spectral_radius(design: LoopDesign, plant: DiscreteSystem | Accur
     Parameters
     ----------
     design : LoopDesign
-    plant : DiscreteSystem or AccuratePlant
+    plant : Simulator
     C_m, C_t : (p, n) sparse, optional
-        Full-order output rows on ``q`` (required for the accurate plant).
+        Full-order output rows on ``q`` (required for a plant without its own, as the
+        accurate plant).
     **kwargs
         Passed to :func:`loop_spectral_radius`.
 

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 import scipy.sparse as sp
@@ -40,6 +40,7 @@ import scipy.sparse.linalg as spla
 from ..errors import InputError, NumericalError
 from ..fem.types import MechanicalModel
 from ..linsolve import Factor, factorize
+from .plant import mechanical_energy
 
 #: |σ − 1| below this is treated as the DC point σ = 1 (the Schur complement of the pencil
 #: has a 1/(σ − 1) factor; below this distance the exact σ = 1 elimination is used instead).
@@ -279,8 +280,13 @@ class DiscreteSystem:
     -----
     ``A = E⁻¹F = [[S⁻¹M', −hS⁻¹K], [hS⁻¹M', I − h²S⁻¹K]]`` and ``B = E⁻¹G = [[hS⁻¹Hᵀ],
     [h²S⁻¹Hᵀ]]`` (method.md §2); each of ``apply_A``, ``apply_AT``, ``apply_B``,
-    ``apply_BT``, ``step`` costs one solve with ``S`` for all its columns.
+    ``apply_BT``, ``step`` costs one solve with ``S`` for all its columns. It is a
+    :class:`~softtrack_cli.model.simulator.Simulator` whose internal state is the sampled
+    state ``x`` itself.
     """
+
+    #: How reports name this plant (:class:`~softtrack_cli.model.simulator.Simulator`).
+    kind = "design-model"
 
     def __init__(self, model: DescriptorModel, backend: str = "auto") -> None:
         self.model = model
@@ -309,6 +315,16 @@ class DiscreteSystem:
     def m(self) -> int:
         """Number of inputs."""
         return self.model.m
+
+    @property
+    def n_internal(self) -> int:
+        """Length of the internal state: the sampled state itself, ``2n``."""
+        return self.model.nx
+
+    @property
+    def h(self) -> float:
+        """Control period, s."""
+        return self.model.h
 
     def solve_S(self, rhs: np.ndarray) -> np.ndarray:
         """``S⁻¹ rhs`` with the cached factor; (n,) or (n, k)."""
@@ -401,13 +417,7 @@ class DiscreteSystem:
             ``states[0] = x0``, ``states[t+1] = A states[t] + B inputs[t]``.
         """
         X, _ = _as_2d(x0, self.nx, "x0")
-        U = np.asarray(inputs)
-        if U.ndim == 2:
-            U = U[:, :, None]
-        if U.ndim != 3 or U.shape[1] != self.m or U.shape[2] != X.shape[1]:
-            raise InputError(
-                f"simulate: inputs must have shape (T, {self.m}, {X.shape[1]}), got {np.shape(inputs)}"
-            )
+        U = self._check_inputs(inputs, X.shape[1])
         T = U.shape[0]
         out = np.empty((T + 1, self.nx, X.shape[1]), dtype=np.result_type(X, U, float))
         out[0] = X
@@ -416,6 +426,67 @@ class DiscreteSystem:
             if progress is not None and (t % 50 == 0 or t == T - 1):
                 progress("simulate", (t + 1) / T)
         return out
+
+    def _check_inputs(self, inputs: np.ndarray, k: int) -> np.ndarray:
+        U = np.asarray(inputs)
+        if U.ndim == 2:
+            U = U[:, :, None]
+        if U.ndim != 3 or U.shape[1] != self.m or U.shape[2] != k:
+            raise InputError(f"simulate: inputs must have shape (T, {self.m}, {k}), got {np.shape(inputs)}")
+        return U
+
+    # -- the Simulator protocol (states are the sampled x themselves) ----------------------
+    def zero_state(self, k: int = 1) -> np.ndarray:
+        """Rest for ``k`` trajectories, (2n, k)."""
+        return np.zeros((self.nx, int(k)))
+
+    def initial_state(self, x0: np.ndarray) -> np.ndarray:
+        """The state of sampled states ``x0`` (2n,) or (2n, k): a (2n, k) copy."""
+        return _as_2d(x0, self.nx, "x0")[0].copy()
+
+    def sample(self, state: np.ndarray) -> np.ndarray:
+        """The sampled states: the state itself, (2n, k)."""
+        return state
+
+    def energy(self, state: np.ndarray) -> np.ndarray:
+        """``½vᵀMv + ½qᵀKq`` of every column of ``state`` (2n, k), (k,), J."""
+        n = self.n
+        return mechanical_energy(self.model.M, self.model.K, state[:n], state[n:])
+
+    def iterate(self, x0: np.ndarray, inputs: np.ndarray) -> Iterator[np.ndarray]:
+        """Yield the states ``x_0, x_1, …, x_T`` one step at a time (memory ``O(n k)``).
+
+        Parameters
+        ----------
+        x0 : (2n,) or (2n, k) array
+        inputs : (T, m, k) array, N (a (T, m) array is taken as k = 1)
+
+        Yields
+        ------
+        x : (2n, k) array
+            The same states as :meth:`simulate`.
+        """
+        X, _ = _as_2d(x0, self.nx, "x0")
+        U = self._check_inputs(inputs, X.shape[1])
+        yield X
+        for t in range(U.shape[0]):
+            X = self.step(X, U[t])
+            yield X
+
+    def period_map(self, z: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+        """``A z + B u`` (:meth:`step`); ``u = None`` is the zero input."""
+        z = np.asarray(z)
+        if u is None:
+            u = np.zeros((self.m,) + z.shape[1:])
+        return self.step(z, u)
+
+    def output_rows(self) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """The descriptor model's ``(C_m, C_t)`` on ``q``."""
+        return self.model.C_m, self.model.C_t
+
+    def impulse_prefix(self, markov: np.ndarray, energy: np.ndarray, state: np.ndarray) -> None:
+        """None: stage ``simulate`` continues the accurate plant's impulse response only."""
+        return None
 
     # -- shifted solves -----------------------------------------------------------------
     def _shift_factor(self, sigma: complex) -> Factor:

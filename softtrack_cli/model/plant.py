@@ -417,8 +417,12 @@ class AccuratePlant:
     Construction factorises ``S_α`` (SPD) and ``M`` once and computes ``Z = M⁻¹Hᵀ``; every
     control period then costs ``substeps`` solves with ``S_α``. The thread pool is started at
     the first step that uses it and stopped by :meth:`close` (or ``with AccuratePlant(...)
-    as plant:``, or when the plant is garbage-collected).
+    as plant:``, or when the plant is garbage-collected). It is a
+    :class:`~softtrack_cli.model.simulator.Simulator`.
     """
+
+    #: How reports name this plant (:class:`~softtrack_cli.model.simulator.Simulator`).
+    kind = "accurate"
 
     def __init__(
         self,
@@ -809,6 +813,30 @@ class AccuratePlant:
         if self._Gamma is None:
             self._Gamma = self.period_map(np.zeros((self.n_internal, self.m)), np.eye(self.m))
         return self._Gamma.copy()
+
+    # -- what the checks built on the plant ask of it --------------------------------------
+    def output_rows(self) -> None:
+        """None: the plant carries no output rows (pass the mechanical model's ``C_m``, ``C_t``)."""
+        return None
+
+    def impulse_prefix(self, markov: np.ndarray, energy: np.ndarray, state: PlantState) -> ImpulsePrefix:
+        """The impulse response computed on this plant, to be continued by stage ``simulate``.
+
+        Parameters
+        ----------
+        markov : (J, p, m) float
+            Outputs ``[C_m q; C_t q; W_rᵀ x]`` ``j = 1 … J`` periods after a unit pulse.
+        energy : (J, m) float, J
+        state : PlantState
+            ``m`` columns, the state after ``J`` periods.
+
+        Returns
+        -------
+        ImpulsePrefix
+            Tagged with this plant's ``substeps`` and ``ρ∞``.
+        """
+        return ImpulsePrefix(markov=markov, energy=energy, state=state, substeps=self.substeps,
+                             rho_inf=self.rho_inf)
 
     def sampling_matrix(self) -> sp.csr_matrix:
         """Selection ``P = [I_2n, 0]``, (2n, 3n) sparse: the sampled state ``x = P z``."""

@@ -29,6 +29,7 @@ from ..errors import InputError
 from ..fem.types import MechanicalModel
 from ..model.loads import FORCE_SPAN_RTOL, first_load_period, force_coordinates
 from ..model.plant import ImpulsePrefix, PlantState, mechanical_energy
+from ..model.simulator import Simulator
 from ..reduction.types import ReducedModel
 
 #: Sampling the impulse responses reports progress every this many periods.
@@ -76,8 +77,10 @@ class FullOrderPlant:
 
     Parameters
     ----------
-    stepper : AccuratePlant or DiscreteSystem
-        Built with the input matrix ``[H; (L_f B_F)ᵀ]`` (m + n_force rows).
+    stepper : Simulator
+        :class:`~softtrack_cli.model.plant.AccuratePlant` or
+        :class:`~softtrack_cli.model.descriptor.DiscreteSystem`, built with the input matrix
+        ``[H; (L_f B_F)ᵀ]`` (m + n_force rows).
     C_m : (p_m, n) sparse
     C_t : (p_t, n) sparse
     m : int
@@ -90,7 +93,7 @@ class FullOrderPlant:
         coordinate axes, i.e. ``I_3`` for a 3-column load).
     """
 
-    def __init__(self, stepper, C_m, C_t, m: int, W: np.ndarray | None, kind: str,
+    def __init__(self, stepper: Simulator, C_m, C_t, m: int, W: np.ndarray | None, kind: str,
                  M=None, K=None, force_basis: np.ndarray | None = None) -> None:
         self.stepper = stepper
         self.M = None if M is None else sp.csr_matrix(M)
@@ -99,7 +102,7 @@ class FullOrderPlant:
         self.C_t = sp.csr_matrix(C_t)
         self.m = int(m)
         self.n = self.C_m.shape[1]
-        self.h = float(stepper.h if kind == "accurate" else stepper.model.h)
+        self.h = float(stepper.h)
         self.n_force = int(stepper.m - m)
         if force_basis is None:
             force_basis = np.eye(3)[:, :self.n_force]
@@ -198,9 +201,7 @@ class FullOrderPlant:
 
     def initial(self):
         """The rest state."""
-        if self.kind == "accurate":
-            return self.stepper.zero_state(1)
-        return np.zeros((2 * self.n, 1))
+        return self.stepper.zero_state(1)
 
     def _augmented(self, u: np.ndarray, force: np.ndarray | None) -> np.ndarray:
         u = np.asarray(u, float).reshape(-1)
@@ -213,9 +214,7 @@ class FullOrderPlant:
         return self.stepper.step(state, U)
 
     def _q(self, state) -> np.ndarray:
-        if self.kind == "accurate":
-            return state.q[:, 0]
-        return state[self.n:, 0]
+        return self.stepper.sample(state)[self.n:, 0]
 
     def outputs(self, state) -> tuple[np.ndarray, np.ndarray]:
         """``(C_m q, C_t q)``, m (and the units of the cable rows)."""
@@ -224,9 +223,7 @@ class FullOrderPlant:
 
     def sampled(self, state) -> np.ndarray:
         """``x = (v, q)``, (2n,)."""
-        if self.kind == "accurate":
-            return np.concatenate([state.v[:, 0], state.q[:, 0]])
-        return state[:, 0].copy()
+        return self.stepper.sample(state)[:, 0].copy()
 
     def reduced_state(self, state) -> np.ndarray | None:
         """``x_r = W_rᵀ x`` (r,) or None without a basis."""
@@ -365,7 +362,7 @@ class ImpulseResponsePlant:
             last[m:] = np.minimum(last[m:], int(load_horizon))
         # the columns being stepped: all from rest, or the load columns until the prefix ends
         cols = np.arange(n_in) if start is None else np.arange(m, n_in)
-        state = _rest_state(plant, cols.size)
+        state = plant.stepper.zero_state(cols.size)
         markov = []
         e_max = np.zeros(n_in)
         eye = np.eye(n_in)
@@ -452,13 +449,6 @@ def _check_prefix(start: ImpulsePrefix, plant: FullOrderPlant, p: int) -> None:
     if start.state.v.shape[0] != plant.n:
         raise InputError(f"the impulse-response prefix's state has {start.state.v.shape[0]} DOFs, "
                          f"the plant {plant.n}")
-
-
-def _rest_state(plant: FullOrderPlant, k: int):
-    """Rest for ``k`` columns in the plant's own state type."""
-    if plant.kind == "accurate":
-        return plant.stepper.zero_state(k)
-    return np.zeros((2 * plant.n, k))
 
 
 def _impulse_rows(plant: FullOrderPlant, v: np.ndarray, q: np.ndarray) -> np.ndarray:
