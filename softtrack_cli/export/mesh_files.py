@@ -3,7 +3,7 @@
 Two files per body:
 
 - the volume mesh (``tetra`` cells) with point data ``fixed`` (1 on Dirichlet nodes) and cell
-  data ``min_dihedral_deg`` and ``radius_ratio`` (see :mod:`.quality`); further point data
+  data ``min_dihedral_deg`` and ``radius_ratio`` (see :mod:`softtrack_cli.mesh.quality`); further point data
   (e.g. a displacement field, (N, 3) m) may be added;
 - the attachments: each cable as a polyline (``line`` cells between consecutive points,
   cell data ``cable`` = cable index, point data ``kind`` = 0 fixed pulling point, 1 attached
@@ -11,7 +11,7 @@ Two files per body:
 
 The quadratic (P2) body, :func:`body_to_meshio_quadratic`, is written as ``tetra10`` cells
 (VTK_QUADRATIC_TETRA: the four vertices, then the nodes on the edges 01, 12, 02, 03, 13, 23),
-with the mid-edge nodes where ``mesh`` placed them (on the trunk's frustum), so ParaView
+with the mid-edge nodes where stage ``mesh`` placed them (on the trunk's frustum), so ParaView
 draws the curved surface; point data ``fixed`` covers the mid-edge nodes too.
 
 Writes are atomic: the file is written to a temporary name in the target folder, then moved
