@@ -27,18 +27,14 @@ from softtrack_cli.lmi.observer import design_observer, orthonormal_complement
 from softtrack_cli.lmi.reference import decoupled_reference, zoh
 from softtrack_cli.mesh.box import beam_body
 from softtrack_cli.reduction.types import ReducedModel
+from softtrack_cli.model.loads import Push, point_load, region_load
 from softtrack_cli.simulate.closed_loop import (
     ActuatorLimits,
-    FullOrderPlant,
-    ImpulseResponsePlant,
-    Push,
-    ReducedPlant,
     anti_windup_gain,
-    point_load,
-    region_load,
     simulate_closed_loop,
     simulate_open_loop,
 )
+from softtrack_cli.simulate.loop_plants import FullOrderPlant, ImpulseResponsePlant, ReducedPlant
 from softtrack_cli.simulate.metrics import scenario_metrics
 from softtrack_cli.simulate.scenarios import (
     beyond_workspace,
@@ -500,7 +496,7 @@ def test_impulse_response_plant_reproduces_the_stepped_plant(loop, limits, kind)
 def _bound_prefix(mech, red, periods: int, **plant_options):
     """The cable columns' impulse response as stage bound computes it (method "impulse")."""
     from softtrack_cli.bound.residual import simulate_projected
-    from softtrack_cli.simulate.plant import AccuratePlant
+    from softtrack_cli.model.plant import AccuratePlant
 
     sim = AccuratePlant.from_mechanical(mech, H, **plant_options)
     U = np.random.default_rng(3).uniform(0.0, 0.1, size=(periods, mech.m, mech.m + 2))
