@@ -17,22 +17,19 @@ import pytest
 import scipy.linalg as sla
 
 from softtrack_cli.errors import InputError
-from softtrack_cli.lmi.certificate import (
+from softtrack_cli.lmi.certificate import certify_iss, verdict
+from softtrack_cli.lmi.closed_loop import (
     build_closed_loop,
-    certify_iss,
-    l1_bound,
-    lmi35_matrix,
-    loop_design,
-    polish,
     reduced_state_rows,
     spectral_radius,
     transformation_T,
-    verdict,
-    verify_iss,
 )
 from softtrack_cli.lmi.controller import design_controller
-from softtrack_cli.lmi.loop import LoopDesign
+from softtrack_cli.lmi.iss_verify import lmi35_matrix, verify_iss
+from softtrack_cli.lmi.l1_bound import l1_bound
+from softtrack_cli.lmi.loop import LoopDesign, loop_design
 from softtrack_cli.lmi.observer import design_observer, orthonormal_complement
+from softtrack_cli.lmi.polish import polish
 from softtrack_cli.lmi.reference import decoupled_reference
 from softtrack_cli.lmi.verify import check_lmi, rump_check
 from softtrack_cli.reduction.types import ReducedModel
@@ -499,8 +496,8 @@ def test_alpha_where_no_proof_succeeds_is_skipped(trunk, monkeypatch):
     import softtrack_cli.lmi.certificate as cm
 
     d, eta, c = trunk
-    real = cm.verify_iss
-    a_max = 1 - cm.spectral_radius(cm.build_closed_loop(d).G) ** 2
+    real = cm.verify_iss                              # as certify_iss calls it
+    a_max = 1 - spectral_radius(build_closed_loop(d).G) ** 2
 
     def failing_near_edge(design, P, alpha, *args, **kw):
         if alpha > 0.9 * a_max:

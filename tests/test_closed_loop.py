@@ -21,8 +21,9 @@ import scipy.sparse.linalg as spla
 from softtrack_cli.errors import ConfigError, InputError, NumericalError
 from softtrack_cli.fem.build import build_mechanical_model
 from softtrack_cli.fem.modal import rayleigh_for_modes
-from softtrack_cli.lmi.certificate import certify_iss, loop_design
+from softtrack_cli.lmi.certificate import certify_iss
 from softtrack_cli.lmi.controller import design_controller
+from softtrack_cli.lmi.loop import loop_design
 from softtrack_cli.lmi.observer import design_observer, orthonormal_complement
 from softtrack_cli.lmi.reference import decoupled_reference, zoh
 from softtrack_cli.mesh.box import beam_body

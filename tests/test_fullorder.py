@@ -17,12 +17,8 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from softtrack_cli.errors import InputError
-from softtrack_cli.lmi.certificate import (
-    build_closed_loop,
-    certify_iss,
-    loop_design,
-    spectral_radius,
-)
+from softtrack_cli.lmi.certificate import certify_iss
+from softtrack_cli.lmi.closed_loop import build_closed_loop, spectral_radius
 from softtrack_cli.lmi.controller import design_controller
 from softtrack_cli.lmi.fullorder import (
     FullOrderLoop,
@@ -30,6 +26,7 @@ from softtrack_cli.lmi.fullorder import (
     full_order_spectral_radius,
     loop_spectral_radius,
 )
+from softtrack_cli.lmi.loop import loop_design
 from softtrack_cli.lmi.observer import design_observer
 from softtrack_cli.lmi.reference import decoupled_reference
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem

@@ -9,9 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softtrack_cli.lmi.certificate import (build_closed_loop, certify_iss, loop_design,
-                                           reference_state_gain, verify_iss)
+from softtrack_cli.lmi.certificate import certify_iss
+from softtrack_cli.lmi.closed_loop import build_closed_loop, reference_state_gain
 from softtrack_cli.lmi.controller import design_controller, verify_controller
+from softtrack_cli.lmi.iss_verify import verify_iss
+from softtrack_cli.lmi.loop import loop_design
 from softtrack_cli.lmi.observer import design_observer
 from softtrack_cli.lmi.reference import plant_reference
 from softtrack_cli.simulate.closed_loop import (ActuatorLimits, FullOrderPlant, ReducedPlant,

@@ -21,7 +21,7 @@ from softtrack_cli.export.bundle import (
     operating_point,
     tracked_from_measured,
 )
-from softtrack_cli.lmi.certificate import loop_design
+from softtrack_cli.lmi.loop import loop_design
 from softtrack_cli.lmi.controller import design_controller
 from softtrack_cli.lmi.observer import design_observer
 from softtrack_cli.lmi.reference import plant_reference

@@ -103,3 +103,26 @@ class LoopDesign:
     def p_t(self) -> int:
         """Tracked outputs."""
         return self.L_i.shape[1]
+
+
+def loop_design(model, observer, controller, reference) -> LoopDesign:
+    """Assemble a :class:`LoopDesign` from the designs of stages ``synth-observer`` and
+    ``synth-controller``.
+
+    Parameters
+    ----------
+    model : ReducedModel
+    observer : ObserverDesign
+    controller : ControllerDesign
+    reference : ReferenceModel
+
+    Returns
+    -------
+    LoopDesign
+    """
+    return LoopDesign(
+        reduced=model, A_o=observer.A_o, B_o=observer.B_o, C_o=observer.C_o, K_o=observer.K_o,
+        q_d=observer.q_d, A_s=reference.A_s, B_s=reference.B_s, C_s=reference.C_s,
+        L=controller.L, L_star=controller.L_star, L_i=controller.L_i,
+        feedforward=controller.feedforward, alpha_o=observer.alpha_o,
+        alpha_c=controller.alpha_c, reference_kind=reference.kind)

@@ -62,7 +62,7 @@ def compute(ctx: StageContext) -> StageOutput:
     if design.follows_model:
         x_star = coverage["x_star_bound"]
         if cfg.s_bar is not None:     # any reference with ‖s*‖ ≤ s̄: ‖x_r*‖ ≤ s̄ Σ_j ‖A_r^j B_r‖
-            from ..lmi.certificate import reference_state_gain
+            from ..lmi.closed_loop import reference_state_gain
 
             x_star = float(cfg.s_bar) * reference_state_gain(design)
     with ctx.reporter.progress("certify") as progress:

@@ -184,7 +184,7 @@ def prepare(ctx: StageContext, progress=None):
     InputError
         A model without Rayleigh damping (the search runs on the exact modal plant).
     """
-    from ..lmi.certificate import reference_state_gain
+    from ..lmi.closed_loop import reference_state_gain
     from ..model.modal_plant import ModalPlant
     from ..simulate.closed_loop import ActuatorLimits, force_directions, point_load
     from ..simulate.scenarios import static_gain
@@ -271,7 +271,7 @@ def problem_for(config_path: Path, out_dir: Path | None = None, reporter=None):
 
 
 def compute(ctx: StageContext) -> StageOutput:
-    from ..lmi.certificate import spectral_radius
+    from ..lmi.closed_loop import spectral_radius
     from ..tune.cluster import open_runner, requested
     from ..tune.explain import explain
     from ..tune.search import search
