@@ -30,7 +30,8 @@ from softtrack_cli.errors import SofttrackError
 from softtrack_cli.fem.build import assemble_structure, model_from_structure
 from softtrack_cli.fem.modal import rayleigh_for_modes
 from softtrack_cli.lmi.certificate import certify_iss, verdict
-from softtrack_cli.lmi.controller import design_controller, loop_matrices
+from softtrack_cli.lmi.controller import design_controller
+from softtrack_cli.lmi.controller_lmi import loop_matrices
 from softtrack_cli.lmi.fullorder import full_order_spectral_radius
 from softtrack_cli.lmi.loop import LoopDesign, loop_design
 from softtrack_cli.lmi.observer import design_observer, extended_model

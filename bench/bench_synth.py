@@ -49,6 +49,7 @@ from softtrack_cli.artifacts import open_artifact  # noqa: E402
 from softtrack_cli.threads import thread_limits  # noqa: E402
 from softtrack_cli.errors import SofttrackError  # noqa: E402
 from softtrack_cli.lmi import controller as ctl  # noqa: E402
+from softtrack_cli.lmi import controller_lmi as ctl_lmi  # noqa: E402
 from softtrack_cli.lmi import observer as obs  # noqa: E402
 from softtrack_cli.lmi import sdp  # noqa: E402
 from softtrack_cli.lmi.reference import decoupled_reference, plant_reference  # noqa: E402
@@ -111,10 +112,10 @@ def observer_problem(model):
 def controller_problem(model, ref):
     import cvxpy as cp
 
-    loop = ctl.loop_matrices(model.A, model.B, model.C_t, ref)
+    loop = ctl_lmi.loop_matrices(model.A, model.B, model.C_t, ref)
     delta = cp.Parameter(nonneg=True, value=ctl.LMI_MARGIN)
     mu0 = max(float(np.linalg.norm(loop.C_tilde, 2)) ** 2, 1.0)
-    prob, *_ = ctl._full_problem(cp, loop, ctl.input_basis(model.B), ctl.DECAY_RATE,
+    prob, *_ = ctl._full_problem(cp, loop, ctl_lmi.input_basis(model.B), ctl.DECAY_RATE,
                                  ctl.GAIN_BOUND, 0.0, dict(ctl.OBJECTIVE_WEIGHTS), delta, mu0)
     return prob, ctl._n_variables(loop, "full")
 
@@ -144,11 +145,11 @@ def time_solver(build, solver: str) -> str:
 
 def time_structured(model, ref) -> str:
     """(33'') through softtrack_cli.lmi.structured: set-up (G, h) and CVXOPT's own time."""
-    loop = ctl.loop_matrices(model.A, model.B, model.C_t, ref)
+    loop = ctl_lmi.loop_matrices(model.A, model.B, model.C_t, ref)
     mu0 = max(float(np.linalg.norm(loop.C_tilde, 2)) ** 2, 1.0)
     t0 = time.perf_counter()
     try:
-        _, rep = ctl._solve_structured(loop, ctl.input_basis(model.B), ctl.DECAY_RATE,
+        _, rep = ctl._solve_structured(loop, ctl_lmi.input_basis(model.B), ctl.DECAY_RATE,
                                        ctl.GAIN_BOUND, 0.0, dict(ctl.OBJECTIVE_WEIGHTS),
                                        ctl.LMI_MARGIN, mu0, ctl.CONDITION_BOUND, None, "(33')")
         status, comp, solve_t, its = rep.status, rep.compile_time_s, rep.solver_time_s, rep.iterations

@@ -12,15 +12,13 @@ import pytest
 import scipy.linalg as sla
 
 from softtrack_cli.errors import DesignImpossibleError, InputError
-from softtrack_cli.lmi.controller import (
-    check_integral_action,
+from softtrack_cli.lmi.controller import check_integral_action, design_controller, verify_controller
+from softtrack_cli.lmi.controller_lmi import (
     controller_lmi_matrix,
-    design_controller,
     integrator_witness,
     literal_lmi_matrix,
     literal_witness_value,
     loop_matrices,
-    verify_controller,
 )
 from softtrack_cli.lmi.reference import (
     continuous_poles,
