@@ -24,7 +24,7 @@ limit of ``--max-memory`` GB so that a factorisation that fills too much fails c
 of exhausting the shared machine. The child prints every figure as soon as it has it: the
 build, the CHOLMOD factorisation of ``S`` (inside ``DiscreteSystem``), the full H2 norm by
 impulse response (one solve with ``S`` per step), the modal start of IRKA (lowest modes of
-``Kφ = ω²Mφ`` by CHOLMOD shift-invert, ``fem.modal.natural_frequencies``), then each
+``Kφ = ω²Mφ`` by CHOLMOD shift-invert, ``fem.modal.lowest_modes``), then each
 shifted factorisation ``Z(σ) = σS − M + σh²/(σ−1) K`` (SuperLU, complex, see
 ``model/descriptor.py``) and each IRKA iteration. The parent prints the peak memory of the
 child (``resource.getrusage(RUSAGE_CHILDREN).ru_maxrss``) at the end, finished or not.
@@ -36,11 +36,10 @@ factorises it in symmetric mode with that ordering (``permc_spec="NATURAL"``,
 diagonal pivoting preferred), instead of COLAMD on the unsymmetric pattern. The default,
 ``library``, measures the code as it is.
 
-IRKA's own modal start (``irka.lowest_modes``) calls ``eigsh(sigma=0)`` without an
-``OPinv``, i.e. SciPy's SuperLU of ``K``; at this size that is far slower than CHOLMOD, so the
-bench computes the same modal start (the ``r/2`` modes of largest modal H2 norm among the
-lowest ``2r``, as ``irka._initial_model``) with ``natural_frequencies`` and passes it as
-``init``.
+The bench computes IRKA's modal start itself (the ``r/2`` modes of largest modal H2 norm among
+the lowest ``2r``, as ``irka._initial_model``, with the same eigensolver
+``fem.modal.lowest_modes``) and passes it as ``init``, so that its time is printed apart from
+the iterations'.
 """
 
 from __future__ import annotations
@@ -79,7 +78,7 @@ def worker(args: argparse.Namespace) -> None:
     import numpy as np
 
     import softtrack_cli.model.descriptor as descriptor
-    from softtrack_cli.fem.modal import natural_frequencies
+    from softtrack_cli.fem.modal import lowest_modes
     from softtrack_cli.errors import NumericalError
     from softtrack_cli.model.linsolve import HAVE_CHOLMOD
     from softtrack_cli.reduction.irka import irka, modal_basis
@@ -123,8 +122,8 @@ def worker(args: argparse.Namespace) -> None:
 
     r = args.order
     a = time.perf_counter()
-    modes = natural_frequencies(model.K, model.M, n_modes=max(2 * r, r // 2 + 2), return_modes=True)
-    Phi = modes.modes
+    omega_sq, Phi = lowest_modes(model.K, model.M, max(2 * r, r // 2 + 2))
+    frequencies_hz = np.sqrt(np.clip(omega_sq, 0.0, None)) / (2 * np.pi)
     scores = []
     for j in range(Phi.shape[1]):
         Vj = modal_basis(Phi[:, j : j + 1])
@@ -136,7 +135,7 @@ def worker(args: argparse.Namespace) -> None:
     C0 = reduced_outputs(model, V0, "all")
     if r % 2:
         raise SystemExit("bench_reduce_large: use an even order (the modal start has r/2 mode pairs)")
-    say(t0, f"modal start: modes {np.round(modes.frequencies_hz[chosen], 2).tolist()} Hz "
+    say(t0, f"modal start: modes {np.round(frequencies_hz[chosen], 2).tolist()} Hz "
             f"({time.perf_counter() - a:.1f} s)")
 
     it_marks = [time.perf_counter()]

@@ -8,9 +8,10 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from softtrack_cli.errors import InputError
+from softtrack_cli.fem.modal import lowest_modes
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
 from softtrack_cli.reduction import norms
-from softtrack_cli.reduction.irka import irka, lowest_modes
+from softtrack_cli.reduction.irka import irka
 from softtrack_cli.reduction.projection import make_reduced_model, reduced_outputs
 
 from test_descriptor import chain_model, dense_AB
@@ -108,7 +109,7 @@ def test_error_decreases_with_order(chain):
     mod = system.model
     A, B = dense_AB(mod)
     C = mod.output_matrix("all").toarray()
-    _, Phi = lowest_modes(system, 4)
+    _, Phi = lowest_modes(mod.K, mod.M, 4)
     V = modal_basis(Phi)
     Am, Bm, _ = project_backward_euler(mod, V, V)
     modal = dense_error_sum(A, B, C, Am, Bm, reduced_outputs(mod, V, "all")) / full.h2_norm
@@ -186,15 +187,6 @@ def test_odd_order_and_bad_orders(chain):
         irka(system, 4, full=full, init=(np.eye(2) * 0.5, np.ones((2, 2)), np.ones((4, 2))))
 
 
-def test_lowest_modes_sparse_matches_dense():
-    system = DiscreteSystem(chain_model(n=500, m=2))
-    w, Phi = lowest_modes(system, 5)
-    K, M = system.model.K.toarray(), system.model.M.toarray()
-    ref = np.sqrt(sla.eigh(K, M, eigvals_only=True, subset_by_index=[0, 4]))
-    assert np.allclose(w, ref, rtol=1e-10)
-    assert np.allclose(Phi.T @ M @ Phi, np.eye(5), atol=1e-10)
-
-
 # -- the order criterion (reduction/order.py) -------------------------------------------
 from softtrack_cli.reduction.order import missing_modes, select_order, structural_modes  # noqa: E402
 
@@ -203,7 +195,7 @@ def modal_reducer(system):
     from softtrack_cli.reduction.irka import modal_basis
 
     def reduce(r):
-        _, Phi = lowest_modes(system, r // 2)
+        _, Phi = lowest_modes(system.model.K, system.model.M, r // 2)
         V = modal_basis(Phi)
         return make_reduced_model(system, V, V, "modal", design="backward-euler", coordinates="as-is")
 

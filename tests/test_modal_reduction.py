@@ -9,6 +9,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from softtrack_cli.errors import ConfigError
+from softtrack_cli.fem.modal import lowest_modes
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
 from softtrack_cli.reduction import modal
 
@@ -37,7 +38,7 @@ def test_uniform_chain_frequencies_closed_form():
 def test_modes_match_dense_generalised_eigenproblem(system):
     mod = system.model
     w_ref, _ = sla.eigh(mod.K.toarray(), mod.M.toarray())
-    w2, Phi = modal.lowest_modes(mod.M, mod.K, 6)
+    w2, Phi = lowest_modes(mod.K, mod.M, 6, tol=modal.EIGSH_TOL)
     assert np.allclose(w2, w_ref[:6], rtol=1e-10)
     assert np.allclose(Phi.T @ mod.M @ Phi, np.eye(6), atol=1e-12)
     assert np.allclose(Phi.T @ mod.K @ Phi, np.diag(w2), atol=1e-9 * w2.max())

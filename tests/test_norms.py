@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
+from softtrack_cli.fem.modal import lowest_modes
 from softtrack_cli.model.descriptor import DiscreteSystem
 from softtrack_cli.reduction import norms
-from softtrack_cli.reduction.irka import irka, lowest_modes, modal_basis
+from softtrack_cli.reduction.irka import irka, modal_basis
 from softtrack_cli.reduction.projection import make_reduced_model, project_backward_euler, reduced_outputs
 
 from test_descriptor import chain_model, dense_AB
@@ -85,7 +86,7 @@ def test_h2_errors_match_stein_and_pymor(setup):
     mod = system.model
     C = mod.output_matrix("all").toarray()
     full = norms.impulse_response(system)
-    _, Phi = lowest_modes(system, 6)
+    _, Phi = lowest_modes(mod.K, mod.M, 6)
     models = []
     for k in (1, 3, 6):
         V = modal_basis(Phi[:, :k])
@@ -149,7 +150,7 @@ def test_hinf_error_against_dense_sweep(setup):
     system, A, B = setup
     mod = system.model
     C = mod.output_matrix("all").toarray()
-    _, Phi = lowest_modes(system, 2)
+    _, Phi = lowest_modes(mod.K, mod.M, 2)
     V = modal_basis(Phi)
     Ar, Br, _ = project_backward_euler(mod, V, V)
     Cr = reduced_outputs(mod, V, "all")

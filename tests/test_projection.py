@@ -7,8 +7,9 @@ import pytest
 import scipy.linalg as sla
 
 from softtrack_cli.errors import DesignImpossibleError, InputError
+from softtrack_cli.fem.modal import lowest_modes
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
-from softtrack_cli.reduction.irka import irka, lowest_modes, modal_basis
+from softtrack_cli.reduction.irka import irka, modal_basis
 from softtrack_cli.reduction.projection import (
     balancing_transform,
     make_reduced_model,
@@ -117,7 +118,8 @@ def test_modal_zoh_poles_are_continuous_poles_mapped(small):
     """For Rayleigh damping a modal basis is invariant: the zoh poles are e^{sh} with
     s = −ζω ± iω√(1 − ζ²), ζ = a_M/(2ω) + a_K ω/2."""
     model = small.model
-    omega, Phi = lowest_modes(small, 3)
+    omega_sq, Phi = lowest_modes(model.K, model.M, 3)
+    omega = np.sqrt(omega_sq)
     V = modal_basis(Phi)
     rm = make_reduced_model(small, V, V, "modal", design="zoh", coordinates="as-is")
     a_M, a_K = 0.8, 2e-3  # chain_model's defaults

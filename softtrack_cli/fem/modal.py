@@ -1,10 +1,13 @@
-"""Lowest natural frequencies and Rayleigh damping ratios (method.md §2, §3 modal truncation).
+"""The modes of ``K φ = ω² M φ``, natural frequencies and Rayleigh damping ratios (method.md §2, §3).
 
-Solves ``K φ = ω² M φ`` for the eigenvalues nearest a shift ``σ`` (in ω², rad²/s²) by
-shift-invert Lanczos (``scipy.sparse.linalg.eigsh``), with the operator
-``(K − σ M)⁻¹`` applied through one sparse factorisation from
+:func:`lowest_modes` is the project's one modal eigensolver: the ``k`` eigenpairs nearest a
+shift ``σ`` (in ω², rad²/s²) by shift-invert Lanczos (``scipy.sparse.linalg.eigsh``), with the
+operator ``(K − σ M)⁻¹`` applied through one sparse factorisation from
 :func:`softtrack_cli.model.linsolve.factorize` (CHOLMOD when available: ``K − σM`` is SPD
-for ``σ`` below the lowest eigenvalue, which includes ``σ = 0`` once the body is clamped).
+for ``σ`` below the lowest eigenvalue, which includes ``σ = 0`` once the body is clamped), and
+the modes M-orthonormalised (``ΦᵀMΦ = I``, ``ΦᵀKΦ = diag(ω²)``). Modal truncation, IRKA's
+modal start, the order criterion and the discretisation gap (reduction/, model/) call it;
+:func:`natural_frequencies` turns its eigenvalues into frequencies and damping ratios.
 The damping ratio of mode ``k`` under ``D = a_M M + a_K K`` is
 ``ζ_k = a_M / (2 ω_k) + a_K ω_k / 2``.
 """
@@ -15,6 +18,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -31,6 +35,10 @@ EIGSH_TOL = 1e-10
 #: Eigenvalues ω² below this fraction of the largest one found are rigid-body (zero) modes
 #: of an unconstrained body, reported with frequency 0.
 ZERO_MODE_REL = 1e-9
+
+#: Every mode (``k ≥ n − 1``, which ARPACK cannot return) is computed densely, and only up to
+#: this size: beyond it, asking for every mode of ``K φ = ω² M φ`` is a mistake of the caller.
+DENSE_ALL_MODES_MAX_N = 4000
 
 
 @dataclass(frozen=True)
@@ -55,6 +63,104 @@ class ModalResult:
     eigenvalues: np.ndarray
 
 
+def lowest_modes(
+    K: sp.spmatrix,
+    M: sp.spmatrix,
+    k: int,
+    *,
+    shift: float = 0.0,
+    tol: float = EIGSH_TOL,
+    backend: str = "auto",
+    seed: int = 0,
+    progress: Progress | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` eigenpairs of ``K φ = ω² M φ`` nearest ``shift`` (the lowest, by default).
+
+    Shift-invert Lanczos on ``(K − σM)⁻¹ M`` with ``K − σM`` factorised once
+    (:func:`~softtrack_cli.model.linsolve.factorize`: Cholesky, or LU when ``σ`` lies above
+    the lowest eigenvalue and the backend is ``"auto"``), from a fixed start vector so that
+    the modes, and every artifact built on them, are reproducible. The eigenvectors are then
+    M-orthonormalised by the Cholesky factor of ``ΦᵀMΦ`` (ARPACK's are so to its tolerance
+    only). Every mode (``k ≥ n − 1``) is computed densely (``n ≤``
+    :data:`DENSE_ALL_MODES_MAX_N`).
+
+    Parameters
+    ----------
+    K : (n, n) sparse, N/m
+        Symmetric; positive definite for a clamped body.
+    M : (n, n) sparse, kg
+        Symmetric positive definite.
+    k : int
+        Number of modes, ``1 ≤ k ≤ n``.
+    shift : float, rad²/s²
+        ``σ`` of the shift-invert. Keep it below the lowest eigenvalue so that ``K − σM``
+        is positive definite (a small negative value for an unconstrained body).
+    tol : float
+        Relative tolerance of the Lanczos iteration on the eigenvalues.
+    backend : {"auto", "cholmod", "cvxopt", "splu"}
+        Factorisation of ``K − σ M``.
+    seed : int
+        Seed of the start vector.
+    progress : callable(str, float), optional
+
+    Returns
+    -------
+    omega_sq : (k,) float, rad²/s²
+        ``ω²``, ascending.
+    Phi : (n, k) float
+        The modes, ``ΦᵀMΦ = I`` and ``ΦᵀKΦ = diag(ω²)``.
+
+    Raises
+    ------
+    ValueError
+        For inconsistent shapes or ``k``.
+    NumericalError
+        If ``K − σM`` cannot be factorised or the Lanczos iteration does not converge.
+    """
+    K = sp.csr_matrix(K)
+    M = sp.csr_matrix(M)
+    n = K.shape[0]
+    if K.shape != (n, n) or M.shape != (n, n):
+        raise ValueError(f"K {K.shape} and M {M.shape} must be square of the same size")
+    if not 1 <= k <= n:
+        raise ValueError(f"the number of modes must be in [1, {n}], got {k}")
+    if k >= n - 1:
+        if n > DENSE_ALL_MODES_MAX_N:
+            raise ValueError(f"every mode ({k} of n = {n}) asked of K φ = ω² M φ: at most "
+                             f"{n - 2} can be computed for n > {DENSE_ALL_MODES_MAX_N}")
+        vals, vecs = sla.eigh(K.toarray(), M.toarray())
+        keep = np.sort(np.argsort(np.abs(vals - shift), kind="stable")[:k])
+        return vals[keep], vecs[:, keep]
+    if progress is not None:
+        progress("factorising K - shift M", 0.0)
+    shifted = (K - shift * M).tocsc()
+    try:
+        try:
+            factor = factorize(shifted, spd=True, backend=backend)
+        except NumericalError:
+            if backend != "auto":
+                raise
+            factor = factorize(shifted, spd=False, backend="splu")  # σ above the lowest ω²
+    except NumericalError as exc:
+        raise NumericalError(f"modal analysis: K − {shift:g}·M could not be factorised (is K "
+                             f"singular? use a negative shift): {exc}") from exc
+    if progress is not None:
+        progress("Lanczos iteration", 0.3)
+    op_inv = spla.LinearOperator((n, n), matvec=factor.solve, matmat=factor.solve, dtype=float)
+    start = np.random.default_rng(seed).standard_normal(n)
+    try:
+        vals, vecs = spla.eigsh(K, k=k, M=M, sigma=shift, which="LM", OPinv=op_inv, tol=tol,
+                                v0=start)
+    except spla.ArpackError as exc:  # includes ArpackNoConvergence
+        raise NumericalError(f"modal analysis: Lanczos did not converge for {k} modes: {exc}") from exc
+    order = np.argsort(vals)
+    vals, vecs = vals[order], vecs[:, order]
+    G = vecs.T @ (M @ vecs)
+    Lc = np.linalg.cholesky(0.5 * (G + G.T))
+    vecs = sla.solve_triangular(Lc, vecs.T, lower=True).T
+    return vals, vecs
+
+
 def natural_frequencies(
     K: sp.spmatrix,
     M: sp.spmatrix,
@@ -69,6 +175,9 @@ def natural_frequencies(
 ) -> ModalResult:
     """The ``n_modes`` natural frequencies nearest ``shift`` (the lowest, by default).
 
+    The modes are those of :func:`lowest_modes`; a mode whose ``ω²`` is below
+    :data:`ZERO_MODE_REL` of the largest one found is a rigid-body mode, frequency 0.
+
     Parameters
     ----------
     K : (n, n) sparse, N/m
@@ -76,7 +185,7 @@ def natural_frequencies(
     M : (n, n) sparse, kg
         Symmetric positive definite.
     n_modes : int
-        Number of modes (1 <= n_modes < n).
+        Number of modes (``1 ≤ n_modes ≤ n``).
     rayleigh_mass : float, 1/s
         ``a_M``, for the damping ratios.
     rayleigh_stiffness : float, s
@@ -85,7 +194,7 @@ def natural_frequencies(
         ``σ`` of the shift-invert. Keep it below the lowest eigenvalue so that ``K − σM``
         is positive definite (use a small negative value for an unconstrained body).
     return_modes : bool
-        Also return the mode shapes.
+        Also return the mode shapes (M-orthonormal).
     backend : {"auto", "cholmod", "cvxopt", "splu"}
         Factorisation of ``K − σ M``.
     progress : callable, optional
@@ -101,36 +210,7 @@ def natural_frequencies(
     NumericalError
         If ``K − σM`` cannot be factorised or the Lanczos iteration does not converge.
     """
-    K = sp.csr_matrix(K)
-    M = sp.csr_matrix(M)
-    n = K.shape[0]
-    if K.shape != (n, n) or M.shape != (n, n):
-        raise ValueError(f"K {K.shape} and M {M.shape} must be square of the same size")
-    if not 1 <= n_modes < n:
-        raise ValueError(f"n_modes must be in [1, {n - 1}], got {n_modes}")
-    if progress is not None:
-        progress("factorising K - shift M", 0.0)
-    shifted = (K - shift * M).tocsc()
-    try:
-        factor = factorize(shifted, spd=True, backend=backend)
-    except NumericalError:
-        if backend != "auto":
-            raise
-        factor = factorize(shifted, spd=False, backend="splu")  # σ above the lowest ω²
-    if progress is not None:
-        progress("Lanczos iteration", 0.3)
-    op_inv = spla.LinearOperator((n, n), matvec=factor.solve, matmat=factor.solve, dtype=float)
-    try:
-        # a fixed start vector makes the result, and every artifact built on it, reproducible
-        start = np.random.default_rng(0).standard_normal(n)
-        vals, vecs = spla.eigsh(
-            K, k=n_modes, M=M, sigma=shift, which="LM", OPinv=op_inv, tol=EIGSH_TOL, v0=start
-        )
-    except spla.ArpackNoConvergence as exc:
-        raise NumericalError(f"modal analysis: Lanczos did not converge for {n_modes} modes: {exc}") from exc
-    order = np.argsort(vals)
-    vals = vals[order]
-    vecs = vecs[:, order]
+    vals, vecs = lowest_modes(K, M, n_modes, shift=shift, backend=backend, progress=progress)
     scale = max(abs(vals).max(), np.finfo(float).tiny)
     zero = abs(vals) <= ZERO_MODE_REL * scale
     omega = np.sqrt(np.clip(vals, 0.0, None))

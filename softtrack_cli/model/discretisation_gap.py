@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from ..reduction.irka import lowest_modes
+from ..fem.modal import lowest_modes
 from ..reduction.norms import dense_h2_norm
 from .descriptor import DiscreteSystem
 
@@ -95,7 +95,8 @@ def modal_discretisations(
     """
     model = system.model
     h = float(model.h)
-    omega, Phi = lowest_modes(system, n_modes)
+    omega_sq, Phi = lowest_modes(model.K, model.M, min(n_modes, model.n))
+    omega = np.sqrt(np.clip(omega_sq, 0.0, None))
     DPhi = Phi.T @ (model.D @ Phi)
     d = np.diag(DPhi).copy()
     off = DPhi - np.diag(d)

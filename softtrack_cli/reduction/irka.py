@@ -37,6 +37,7 @@ import scipy.linalg as sla
 from scipy.optimize import linear_sum_assignment
 
 from ..errors import InputError, NumericalError
+from ..fem.modal import lowest_modes
 from ..model.descriptor import DiscreteSystem
 from .norms import IMPULSE_TAIL_RTOL, ImpulseResponse, h2_error, impulse_response
 from .projection import project_backward_euler, reduced_outputs, spectral_radius
@@ -67,9 +68,6 @@ BASIS_RANK_RTOL: float = 1e-12
 
 #: Relative H2-error difference treated as a tie when keeping the best iterate.
 BEST_TIE_RTOL: float = 1e-9
-
-#: Below this size the generalized eigenproblem K φ = ω² M φ is solved densely.
-DENSE_EIG_MAX_N: int = 400
 
 
 @dataclass(frozen=True)
@@ -142,32 +140,6 @@ class IrkaResult:
         }
 
 
-def lowest_modes(system: DiscreteSystem, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """The ``k`` lowest eigenpairs of ``K φ = ω² M φ`` (shift-invert at 0), ``ΦᵀMΦ = I``.
-
-    Returns
-    -------
-    omega : (k,) float, rad/s
-    Phi : (n, k) float
-    """
-    model = system.model
-    n = model.n
-    k = min(k, n)
-    if n <= DENSE_EIG_MAX_N or k >= n - 1:
-        w, Phi = sla.eigh(model.K.toarray(), model.M.toarray())
-        w, Phi = w[:k], Phi[:, :k]
-    else:
-        # shift-invert through the project's factorisation, from a fixed start vector
-        # (reproducible artifacts; SciPy's default would factorise K with SuperLU)
-        from ..fem.modal import natural_frequencies
-
-        modal = natural_frequencies(model.K, model.M, k, return_modes=True)
-        w, Phi = np.asarray(modal.eigenvalues), np.asarray(modal.modes)
-    # M-normalise (eigsh already does up to rounding)
-    Phi = Phi / np.sqrt(np.einsum("ij,ij->j", Phi, model.M @ Phi))
-    return np.sqrt(np.clip(w, 0.0, None)), Phi
-
-
 def modal_basis(Phi: np.ndarray) -> np.ndarray:
     """``blockdiag(Φ, Φ)`` on ``x = (v, q)``, (2n, 2k): invariant under ``A`` for Rayleigh damping."""
     n, k = Phi.shape
@@ -185,7 +157,8 @@ def _initial_model(system: DiscreteSystem, r: int, which: str) -> tuple[np.ndarr
     model = system.model
     n_pairs = r // 2
     k = min(model.n, max(INIT_MODE_FACTOR * r, n_pairs + 2))
-    omega, Phi = lowest_modes(system, k)
+    omega_sq, Phi = lowest_modes(model.K, model.M, k)
+    omega = np.sqrt(np.clip(omega_sq, 0.0, None))
     scores = []
     for j in range(Phi.shape[1]):
         Vj = modal_basis(Phi[:, j : j + 1])

@@ -1,7 +1,7 @@
 """Modal truncation, the structural-dynamics baseline (method.md §3).
 
-The lowest ``k`` eigenpairs of ``K φ = ω² M φ`` (shift-invert Lanczos: ``eigsh`` with
-``OPinv = (K − s M)⁻¹`` from one sparse factorisation), ``Φ`` M-orthonormal
+The lowest ``k`` eigenpairs of ``K φ = ω² M φ`` (shift-invert Lanczos through one sparse
+factorisation, :func:`softtrack_cli.fem.modal.lowest_modes`), ``Φ`` M-orthonormal
 (``ΦᵀMΦ = I``, ``ΦᵀKΦ = Ω²``). The right basis of ``x = (v, q)`` is ::
 
     V = [[Φ, 0], [0, Φ]]          (r = 2k),
@@ -27,11 +27,9 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from ..errors import ConfigError, NumericalError
-from ..model.linsolve import factorize
+from ..fem.modal import lowest_modes
 from .pod import left_basis_from_effective
 
 #: Relative accuracy asked of ARPACK for the eigenpairs (Ritz residual relative to |θ|);
@@ -84,64 +82,10 @@ class ModalBases:
     info: dict = field(default_factory=dict)
 
 
-def lowest_modes(
-    M: sp.spmatrix,
-    K: sp.spmatrix,
-    k: int,
-    *,
-    shift: float = 0.0,
-    backend: str = "auto",
-    tol: float = EIGSH_TOL,
-    seed: int = 0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The ``k`` eigenpairs of ``K φ = ω² M φ`` nearest ``shift`` (the lowest for ``shift ≤ 0``).
-
-    Parameters
-    ----------
-    M : (n, n) sparse SPD, kg
-    K : (n, n) sparse SPD, N/m
-    k : int
-        Number of modes, ``1 ≤ k < n``.
-    shift : float, rad²/s²
-        Shift ``s`` of the shift-invert operator ``(K − sM)⁻¹`` (factorised once, Cholesky
-        when ``s`` is below the lowest eigenvalue).
-    backend : {"auto", "cholmod", "cvxopt", "splu"}
-    tol : float
-        ARPACK tolerance.
-    seed : int
-        Seed of the deterministic start vector.
-
-    Returns
-    -------
-    omega_sq : (k,) float, rad²/s²
-        Increasing.
-    Phi : (n, k) float
-        M-orthonormal eigenvectors.
-    """
-    n = M.shape[0]
+def _check_mode_count(k: int, n: int) -> None:
+    """The modes asked of the eigensolver for an order: ``1 ≤ k < n``."""
     if not 1 <= k < n:
         raise ConfigError(f"modal truncation: need 1 ≤ modes < n = {n}, got {k}")
-    Ks = sp.csc_matrix(K - shift * M) if shift != 0.0 else sp.csc_matrix(K)
-    try:
-        fac = factorize(Ks, spd=shift <= 0.0, backend=backend if shift <= 0.0 else "splu")
-    except NumericalError as exc:
-        raise NumericalError(
-            f"modal truncation: K − {shift:g}·M could not be factorised (is K singular? use a "
-            f"negative shift): {exc}"
-        ) from exc
-    op = spla.LinearOperator((n, n), matvec=lambda x: fac.solve(np.asarray(x).ravel()), dtype=float)
-    v0 = np.random.default_rng(seed).standard_normal(n)
-    try:
-        w, Phi = spla.eigsh(sp.csr_matrix(K), k=k, M=sp.csr_matrix(M), sigma=shift, which="LM", OPinv=op, tol=tol, v0=v0)
-    except spla.ArpackError as exc:  # includes ArpackNoConvergence
-        raise NumericalError(f"modal truncation: eigsh did not converge for {k} modes: {exc}") from exc
-    order = np.argsort(w)
-    w, Phi = w[order], Phi[:, order]
-    # M-orthonormalise again (ARPACK's are to its tolerance)
-    G = Phi.T @ (M @ Phi)
-    Lc = np.linalg.cholesky(0.5 * (G + G.T))
-    Phi = np.linalg.solve(Lc, Phi.T).T
-    return w, Phi
 
 
 def _check_order(order) -> int:
@@ -238,7 +182,8 @@ def modal_bases(
     if progress is not None:
         progress(f"modal truncation: {k} lowest modes of K φ = ω² M φ", 0.0)
     k_solve = k + 1 if k + 1 < model.n else k
-    w2, Phi = lowest_modes(model.M, model.K, k_solve, shift=shift, backend=getattr(system, "backend", "auto"), tol=tol)
+    _check_mode_count(k_solve, model.n)
+    w2, Phi = lowest_modes(model.K, model.M, k_solve, shift=shift, backend=getattr(system, "backend", "auto"), tol=tol)
     bases = _bases_from_modes(system, w2, Phi, k, shift)
     if progress is not None:
         progress("modal truncation: bases", 1.0)
@@ -317,8 +262,9 @@ def modal_reducer(
         k = _check_order(order) // 2
         k_solve = min(max(k, k_ahead) + 1, max(k, model.n - 1))
         if "modes" not in cache or cache["modes"][0].size < k_solve:
+            _check_mode_count(k_solve, model.n)
             cache["modes"] = lowest_modes(
-                model.M, model.K, k_solve, shift=shift, backend=getattr(system, "backend", "auto"), tol=tol
+                model.K, model.M, k_solve, shift=shift, backend=getattr(system, "backend", "auto"), tol=tol
             )
             if progress is not None:
                 progress(f"modal truncation: {k_solve} modes", 1.0)

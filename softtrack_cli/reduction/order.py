@@ -34,8 +34,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from ..errors import DesignImpossibleError, InputError, NumericalError
+from ..fem.modal import lowest_modes
 from ..model.descriptor import DiscreteSystem
-from .irka import lowest_modes
 from .norms import ImpulseResponse, dc_gain, h2_error, impulse_response, reduced_dc_gain
 from .projection import reduced_outputs
 from .types import ReducedModel
@@ -191,7 +191,8 @@ def structural_modes(
     n = model.n
     k = min(n, 12)
     while True:
-        omega, Phi = lowest_modes(system, k)
+        omega_sq, Phi = lowest_modes(model.K, model.M, k)
+        omega = np.sqrt(np.clip(omega_sq, 0.0, None))
         if omega[-1] > 2 * np.pi * cutoff_hz or k >= min(n, max_modes):
             break
         k = min(2 * k, n, max_modes)
