@@ -106,7 +106,8 @@ def test_every_mode(k):
 def test_natural_frequencies_are_those_of_lowest_modes():
     K, M = bar(50)
     w2, Phi = lowest_modes(K, M, 5)
-    res = natural_frequencies(K, M, 5, return_modes=True, rayleigh_mass=0.3, rayleigh_stiffness=1e-4)
+    res = natural_frequencies(K, M, 5, return_modes=True, rayleigh_mass=0.3,
+                              rayleigh_stiffness=1e-4)
     np.testing.assert_allclose(res.eigenvalues, w2, rtol=1e-12)
     np.testing.assert_allclose(res.frequencies_hz, np.sqrt(w2) / (2 * np.pi), rtol=1e-12)
     omega = np.sqrt(w2)

@@ -1,4 +1,4 @@
-"""The modes of ``K φ = ω² M φ``, natural frequencies and Rayleigh damping ratios (method.md §2, §3).
+"""The modes of ``K φ = ω² M φ``, natural frequencies, Rayleigh damping ratios (method.md §2, §3).
 
 :func:`lowest_modes` is the project's one modal eigensolver: the ``k`` eigenpairs nearest a
 shift ``σ`` (in ω², rad²/s²) by shift-invert Lanczos (``scipy.sparse.linalg.eigsh``), with the
@@ -152,7 +152,8 @@ def lowest_modes(
         vals, vecs = spla.eigsh(K, k=k, M=M, sigma=shift, which="LM", OPinv=op_inv, tol=tol,
                                 v0=start)
     except spla.ArpackError as exc:  # includes ArpackNoConvergence
-        raise NumericalError(f"modal analysis: Lanczos did not converge for {k} modes: {exc}") from exc
+        raise NumericalError(f"modal analysis: Lanczos did not converge for {k} modes: "
+                             f"{exc}") from exc
     order = np.argsort(vals)
     vals, vecs = vals[order], vecs[:, order]
     G = vecs.T @ (M @ vecs)

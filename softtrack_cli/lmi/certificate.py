@@ -224,8 +224,8 @@ def certify_iss(
     uncertainty : {"complement", "full"}
         As in :func:`build_closed_loop`.
     solver : {"stein", "clarabel", "scs", "cvxopt"}
-        ``"stein"``: the exact reduction (:mod:`~softtrack_cli.lmi.stein`), milliseconds per α. An SDP
-        solver: one SDP of (35) per α, then polished.
+        ``"stein"``: the exact reduction (:mod:`~softtrack_cli.lmi.stein`), milliseconds per
+        α. An SDP solver: one SDP of (35) per α, then polished.
     solver_options : dict, optional
         Passed to the SDP solver.
     margin : float

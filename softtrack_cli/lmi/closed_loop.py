@@ -132,7 +132,8 @@ def reduced_state_rows(design: LoopDesign) -> np.ndarray:
     """``C_x`` (r, n_ξ): ``x_r = e_t + x_r* = C_x ξ`` (the ``x_r`` rows of ``T⁻¹``).
 
     For the model-following law, the ``e_t`` rows: ``x_r = e_t + x_r*`` with ``x_r*`` the
-    known reference state, bounded apart (:func:`~softtrack_cli.lmi.certificate.certify_iss`, ``reference_state_bound``).
+    known reference state, bounded apart
+    (:func:`~softtrack_cli.lmi.certificate.certify_iss`, ``reference_state_bound``).
     """
     r = design.r
     C = np.zeros((r, loop_state_count(design)))

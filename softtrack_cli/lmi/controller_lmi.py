@@ -1,4 +1,4 @@
-"""The tracking controller's LMI: the loop (21), (31) and the matrices of (33'), (33) (method.md §6).
+"""The tracking controller's LMI: the loop (21), (31), the matrices of (33'), (33) (method.md §6).
 
 Equations (9)–(10), (15)–(21), (30)–(33') of method.md.
 

@@ -54,8 +54,8 @@ def polish(loop: ClosedLoop, P: np.ndarray, alpha: float, eta: float, s_bar: flo
     With ``S = (1−α)P − GᵀPG`` and ``N = WᵀPW + WᵀPG S⁻¹ GᵀPW`` (``W = [B̃, Ẽ]``), (35) holds
     iff ``S ≻ 0`` and ``diag(ωI, γI) ≻ N``. Given ``Q = P⁻¹``, the same ``N`` is computed in
     the dual form, ``N = (1−α) Wᵀ M⁻¹ W`` with ``M = (1−α)Q − GQGᵀ ≻ 0`` (the Schur
-    complement of :func:`~softtrack_cli.lmi.iss_verify.dual_lmi35_matrix`), which avoids the cancellation of ``S`` when
-    ``P`` is ill-conditioned (cond 2e8 on the trunk). Then ``γ > λ_max(N_εε)`` and
+    complement of :func:`~softtrack_cli.lmi.iss_verify.dual_lmi35_matrix`), which avoids the
+    cancellation of ``S`` when ``P`` is ill-conditioned (cond 2e8 on the trunk). Then ``γ > λ_max(N_εε)`` and
     ``ω(γ) = λ_max(N_ss + N_sε (γI − N_εε)⁻¹ N_εs)``. The minimum over ``γ`` of
     ``γη² + ω(γ)s̄²`` is found by a bounded scalar search (the function is convex in ``γ``);
     the returned ``ω`` is ``(1 + slack) ω(γ)`` (and ``γ ≥ (1 + slack) λ_max(N_εε)``) so that
