@@ -46,6 +46,8 @@ import scipy.sparse as sp
 
 from . import __version__
 from .errors import ArtifactError, OutputFolderError, ResourceError, StorageError
+# which stage writes which file (ARTIFACT_FILES), and the reports run does not make (REPORT_FILES)
+from .stage_list import ARTIFACT_FILES, REPORT_FILES
 
 try:
     import fcntl
@@ -54,24 +56,6 @@ except ImportError:  # not POSIX: no lock, the writer's pid alone tells a stale 
 
 SCHEMA_VERSION = 1
 
-#: Which stage produces which artifact file name, and which stage to run to remake it.
-ARTIFACT_FILES: dict[str, str] = {
-    "mesh": "mesh.h5",
-    "assemble": "model.h5",
-    "reduce": "reduced.h5",
-    "bound": "bound.h5",
-    "tune": "tune.h5",
-    "synth-observer": "observer.h5",
-    "synth-controller": "controller.h5",
-    "certify": "certificate.h5",
-    "simulate": "simulation.h5",
-    "export": "export.h5",
-}
-
-#: Reports that are not pipeline stages (``softtrack run`` does not make them), same layout.
-REPORT_FILES: dict[str, str] = {
-    "convergence": "convergence.h5",
-}
 
 
 def source_hash(root: Path) -> str:

@@ -213,10 +213,17 @@ STAGES: dict[str, Stage] = {}
 
 
 def _load_stages() -> None:
-    from . import (  # noqa: F401  (each registers itself, in pipeline order)
-        mesh_stage, assemble_stage, reduce_stage, bound_stage, tune_stage, synth_stages, certify_stage,
-        simulate_stage, convergence_stage, export_stage,
-    )
+    """Import the stage modules of the registry (:mod:`softtrack_cli.stage_list`), each of
+    which registers its stages; every stage listed there must then be registered."""
+    import importlib
+
+    from ..stage_list import STAGE_HELP, STAGE_MODULES
+
+    for module in STAGE_MODULES:
+        importlib.import_module(f"{__name__}.{module}")
+    missing = [name for name in STAGE_HELP if name not in STAGES]
+    if missing:
+        raise RuntimeError(f"stages {missing} are listed in softtrack_cli/stage_list.py but no module registers them")
 
 
 def register(stage: Stage) -> Stage:
