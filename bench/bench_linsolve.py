@@ -56,7 +56,7 @@ PERIOD_REPEATS = 5
 def build_trunk(refinement: float, folder: Path):
     """The trunk's MechanicalModel, h and bound's substeps at that mesh refinement."""
     from softtrack_cli.artifacts import artifact_path, open_artifact
-    from softtrack_cli.stages.assemble_stage import mechanical_from_artifact
+    from softtrack_cli.codecs.model import sampled_from_artifact
 
     config = yaml.safe_load((REPO / "configs" / "trunk.yaml").read_text())
     config["mesh"]["trunk"]["refinement"] = refinement
@@ -66,7 +66,8 @@ def build_trunk(refinement: float, folder: Path):
     for stage in ("mesh", "assemble"):
         subprocess.run([sys.executable, "-m", "softtrack_cli", stage, str(path), "--out", str(out), "-q"],
                        check=True)
-    mech, h, _ = mechanical_from_artifact(open_artifact(artifact_path(out, "assemble"), "assemble"))
+    sampled = sampled_from_artifact(open_artifact(artifact_path(out, "assemble"), "assemble"))
+    mech, h = sampled.mech, sampled.h
     substeps = int(config.get("bound", {}).get("substeps", 20))
     return mech, h, substeps
 

@@ -68,18 +68,19 @@ def run(args) -> None:
     from softtrack_cli.simulate.closed_loop import ActuatorLimits, FullOrderPlant, force_directions, point_load
     from softtrack_cli.simulate.nonlinear_plant import DEFAULT_NONLINEAR_SUBSTEPS, CorotationalPlant
     from softtrack_cli.simulate.scenarios import run_scenario, static_gain
-    from softtrack_cli.stages.assemble_stage import mechanical_from_artifact
-    from softtrack_cli.stages.mesh_stage import body_from_artifact
+    from softtrack_cli.codecs.model import sampled_from_artifact
+    from softtrack_cli.codecs.mesh import body_from_payload
     from softtrack_cli.stages.nonlinear_setup import nonlinear_body
     from softtrack_cli.stages.scenario_setup import shaped_scenarios
-    from softtrack_cli.stages.synth_stages import loop_from_artifacts
+    from softtrack_cli.codecs.design import loop_from_artifacts
 
     out = Path(args.out)
     config, _ = load_config(Path(args.config))
     mat = config.material
     op = lambda stage: open_artifact(artifact_path(out, stage), stage)  # noqa: E731
-    mesh = body_from_artifact(op("mesh"))
-    mech, h, _ = mechanical_from_artifact(op("assemble"))
+    mesh = body_from_payload(op("mesh"))
+    sampled = sampled_from_artifact(op("assemble"))
+    mech, h = sampled.mech, sampled.h
     design = loop_from_artifacts(op("reduce"), op("synth-observer"), op("synth-controller"))
     substeps = DEFAULT_NONLINEAR_SUBSTEPS if args.substeps is None else args.substeps
     print(f"trunk: {config.assemble.element}, {len(mesh.nodes)} vertices, {len(mesh.tets)} tetrahedra, n = {mech.n} DOFs, h = {h} s, "

@@ -44,9 +44,9 @@ from softtrack_cli.simulate.scenarios import (
     run_scenario,
     static_gain,
 )
-from softtrack_cli.stages.assemble_stage import mechanical_from_artifact
-from softtrack_cli.stages.bound_stage import impulse_from_artifact
-from softtrack_cli.stages.synth_stages import loop_from_artifacts
+from softtrack_cli.codecs.model import sampled_from_artifact
+from softtrack_cli.codecs.impulse import impulse_from_artifact
+from softtrack_cli.codecs.design import loop_from_artifacts
 
 
 def best_of(fn, repeats: int) -> float:
@@ -83,7 +83,8 @@ def main() -> None:
 
     arts = {s: open_artifact(artifact_path(out, s), s)
             for s in ("assemble", "reduce", "synth-observer", "synth-controller")}
-    mech, h, _ = mechanical_from_artifact(arts["assemble"])
+    sampled = sampled_from_artifact(arts["assemble"])
+    mech, h = sampled.mech, sampled.h
     design = loop_from_artifacts(arts["reduce"], arts["synth-observer"], arts["synth-controller"])
     limits = ActuatorLimits.from_mechanical(mech)
     names = mech.tracked_names

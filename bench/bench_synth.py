@@ -53,7 +53,7 @@ from softtrack_cli.lmi import observer as obs  # noqa: E402
 from softtrack_cli.lmi import sdp  # noqa: E402
 from softtrack_cli.lmi.reference import decoupled_reference, plant_reference  # noqa: E402
 from softtrack_cli.lmi.scaling import output_scaling, scaled_model  # noqa: E402
-from softtrack_cli.stages.bound_stage import reduced_from_artifact  # noqa: E402
+from softtrack_cli.codecs.reduced import reduced_from_payload  # noqa: E402
 
 METHOD = {6: "irka", 16: "irka", 26: "bt"}
 SCS_BENCH_OPTIONS = {"max_iters": 5000}
@@ -83,7 +83,7 @@ def trunk_reduced(r: int, cache: Path):
     if run.returncode != 0:
         msg = (run.stderr or run.stdout).strip().splitlines()
         return None, f"{method} r = {r}: " + (msg[-1] if msg else f"exit {run.returncode}")
-    return reduced_from_artifact(open_artifact(out / "reduced.h5", "reduce")), None
+    return reduced_from_payload(open_artifact(out / "reduced.h5", "reduce")), None
 
 
 def chain_standin(r: int):

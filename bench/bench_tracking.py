@@ -41,11 +41,12 @@ def sine_sweep(out: Path, config: Path, f_max: float, step: float = 0.25) -> lis
     from softtrack_cli.model.modal_plant import ModalPlant
     from softtrack_cli.simulate.closed_loop import ActuatorLimits, simulate_closed_loop
     from softtrack_cli.simulate.scenarios import internal_rows, shape_reference, sinusoid
-    from softtrack_cli.stages.assemble_stage import mechanical_from_artifact
-    from softtrack_cli.stages.synth_stages import loop_from_artifacts
+    from softtrack_cli.codecs.model import sampled_from_artifact
+    from softtrack_cli.codecs.design import loop_from_artifacts
 
     cfg, _ = load_config(config)
-    mech, h, _ = mechanical_from_artifact(open_artifact(out / "model.h5", "assemble"))
+    sampled = sampled_from_artifact(open_artifact(out / "model.h5", "assemble"))
+    mech, h = sampled.mech, sampled.h
     design = loop_from_artifacts(open_artifact(out / "reduced.h5", "reduce"),
                                  open_artifact(out / "observer.h5", "synth-observer"),
                                  open_artifact(out / "controller.h5", "synth-controller"))

@@ -70,18 +70,19 @@ def run(args) -> None:
     from softtrack_cli.simulate.scenarios import (internal_rows, linear_reach, reference_kind, run_scenario,
                                                   static_gain, tip_rows)
     from softtrack_cli.simulate.workspace_sweep import Trial, bisect_reach, plane_directions, static_reach
-    from softtrack_cli.stages.assemble_stage import mechanical_from_artifact
-    from softtrack_cli.stages.mesh_stage import body_from_artifact
+    from softtrack_cli.codecs.model import sampled_from_artifact
+    from softtrack_cli.codecs.mesh import body_from_payload
     from softtrack_cli.stages.nonlinear_setup import nonlinear_plant
     from softtrack_cli.stages.scenario_setup import shaped_scenarios
-    from softtrack_cli.stages.synth_stages import loop_from_artifacts
+    from softtrack_cli.codecs.design import loop_from_artifacts
 
     t_start, c_start = time.perf_counter(), time.process_time()
     config_path = Path(args.config)
     out = Path(args.out)
     config, _ = load_config(config_path)
     op = lambda stage: open_artifact(artifact_path(out, stage), stage)  # noqa: E731
-    mech, h, _ = mechanical_from_artifact(op("assemble"))
+    sampled = sampled_from_artifact(op("assemble"))
+    mech, h = sampled.mech, sampled.h
     design = loop_from_artifacts(op("reduce"), op("synth-observer"), op("synth-controller"))
     bound_ws = op("bound").read("workspace")
     sim = config.simulate
@@ -106,7 +107,7 @@ def run(args) -> None:
                         noise_std=sim.noise_std if sim.noise_std > 0 else None, seed=sim.seed)
 
     t0 = time.perf_counter()
-    plant = nonlinear_plant(config, body_from_artifact(op("mesh")), mech, h, where="bench_workspace",
+    plant = nonlinear_plant(config, body_from_payload(op("mesh")), mech, h, where="bench_workspace",
                             W=design.reduced.W)
     t_build = time.perf_counter() - t0
     n_window = int(round(args.window / h)) + 1

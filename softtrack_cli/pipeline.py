@@ -74,12 +74,12 @@ def run_pipeline(config: Path, *, out_dir: Path | None, force: bool, reporter: A
     if isinstance(jobs, bool) or int(jobs) != jobs or jobs < 1:
         raise ConfigError(f"--jobs must be an integer ≥ 1, got {jobs!r}")
     from .preflight import check
-    from .stages.tune_stage import uses_tune
+    from .stages.design_choice import uses_tune
 
     cfg, _ = load_config(Path(config))
     check(cfg, str(config))  # what the config alone refuses, before the first stage runs
     out = out_dir_for(cfg, Path(config), out_dir)
-    # the design search runs only when the config leaves the design to it (stages/tune_stage.py)
+    # the design search runs only when the config leaves the design to it (stages/design_choice.py)
     stages = [s for s in stage_range(first, last) if s != "tune" or uses_tune(cfg)]
     if jobs > 1 and len(stages) > 1:
         written, deferred = _run_parallel(stages, cfg, Path(config), out, force, reporter, int(jobs))

@@ -78,11 +78,11 @@ def test_pipeline_writes_documented_artifacts(beam_run):
     model = open_artifact(out / "model.h5", "assemble")
     assert model.upstream["mesh"] == mesh.content_hash
     keys = set(model.keys())
-    assert {"M", "K", "D", "H", "C_m", "C_t", "descriptor", "modal", "free_dofs", "h"} <= keys
+    assert {"M", "K", "D", "H", "C_m", "C_t", "modal", "free_dofs", "h", "scheme"} <= keys
+    assert "descriptor" not in keys  # E, F, G follow from M, K, D, H, h and scheme (docs/artifacts.md)
     K = model.read("K")
     n = K.shape[0]
-    E = model.read("descriptor/E")
-    assert E.shape == (2 * n, 2 * n)
+    assert model.read("M").shape == K.shape == (n, n) and model.read("free_dofs").shape == (n,)
     assert model.read("H").shape[0] == 4
     assert model.read("measured_names") == ["tip.x", "tip.y", "tip.z", "cable1", "cable2", "cable3", "cable4"]
     assert model.read("tracked_names")[-1] == "saddle"

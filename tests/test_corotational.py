@@ -486,23 +486,23 @@ def _assemble(tmp_path, extra: str, name: str):
 
 
 def test_assemble_linearises_at_the_equilibrium_under_gravity(tmp_path):
-    from softtrack_cli.stages.assemble_stage import mechanical_from_artifact
+    from softtrack_cli.codecs.model import sampled_from_artifact
 
-    from softtrack_cli.stages.mesh_stage import body_from_artifact
+    from softtrack_cli.codecs.mesh import body_from_payload
 
     code, (rest, _) = _assemble(tmp_path, "", "rest")
     assert code == 0 and "equilibrium" not in rest.keys()  # the default model is unchanged
     code, (art, mesh_art) = _assemble(tmp_path, "  gravity: [0.0, 0.0, -9.81]\n", "gravity")
     assert code == 0
-    mech, _, _ = mechanical_from_artifact(art)
-    mech0, _, _ = mechanical_from_artifact(rest)
+    mech = sampled_from_artifact(art).mech
+    mech0 = sampled_from_artifact(rest).mech
     assert mech.equilibrium is not None and mech.equilibrium.shape == (mech.n,)
     tip = mech0.C_m[:3] @ mech.equilibrium  # the marker rows do not depend on the state
     assert tip[2] < -0.1 * 0.1  # the beam sags by more than 10 % of its length
     assert abs(mech.K - mech0.K).max() > 1e-2 * abs(mech0.K).max()
     # the linear model is the tangent there: the equilibrium's response to 0.1 % more gravity
     # is its static response to the extra weight, to first order
-    mesh = body_from_artifact(mesh_art)
+    mesh = body_from_payload(mesh_art)
     eps = 1e-3
     heavier = CorotationalBody.from_mesh(mesh, mech.free_dofs, young_modulus=YOUNG, poisson_ratio=NU,
                                          density=RHO, gravity=[0.0, 0.0, -9.81 * (1 + eps)])

@@ -20,7 +20,7 @@ from pydantic import ValidationError
 
 from softtrack_cli.artifacts import open_artifact
 from softtrack_cli.config import AssembleSection
-from softtrack_cli.stages.assemble_stage import mechanical_from_artifact
+from softtrack_cli.codecs.model import sampled_from_artifact
 
 from test_cli import beam_config, run_cli
 
@@ -35,7 +35,7 @@ def assembled(tmp_path: Path, capsys, name: str, tensions: list[float] | None):
     for stage in ("mesh", "assemble"):
         code, stdout, err = run_cli(capsys, stage, str(config), "--out", str(out))
         assert code == 0, err + stdout
-    mech, _, _ = mechanical_from_artifact(open_artifact(out / "model.h5", "assemble"))
+    mech = sampled_from_artifact(open_artifact(out / "model.h5", "assemble")).mech
     return mech
 
 

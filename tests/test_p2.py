@@ -347,7 +347,7 @@ def test_edge_rule_clamps_a_face_not_a_chord_between_two_clamped_regions():
 
 def test_config_selectors_fix_the_clamped_faces_mid_edge_nodes(tmp_path):
     from softtrack_cli.config import MeshSection
-    from softtrack_cli.stages.mesh_stage import apply_overrides_and_check, generate_body, with_mid_edge_nodes
+    from softtrack_cli.stages.mesh_setup import apply_overrides_and_check, generate_body, with_mid_edge_nodes
 
     section = MeshSection.model_validate({
         "source": "box", "box": {"length": 0.1, "width": 0.02, "height": 0.02, "divisions": [4, 2, 2]},

@@ -197,7 +197,7 @@ def test_config_tune_section_and_the_free_design(tmp_path):
 
     from softtrack_cli.config import load_config
     from softtrack_cli.errors import ConfigError
-    from softtrack_cli.stages.tune_stage import uses_tune
+    from softtrack_cli.stages.design_choice import uses_tune
 
     base = yaml.safe_load(open("configs/beam.yaml"))
     base.pop("observer")

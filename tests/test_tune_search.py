@@ -79,11 +79,11 @@ def read(path: Path, key: str):
 def test_the_chosen_design_is_certified_and_re_proved_from_its_matrices(searched):
     from softtrack_cli.artifacts import artifact_path, open_artifact
     from softtrack_cli.config import load_config
+    from softtrack_cli.codecs.design import loop_from_artifacts
+    from softtrack_cli.codecs.model import sampled_from_artifact
     from softtrack_cli.lmi.certificate import certify_iss
     from softtrack_cli.lmi.fullorder import modal_spectral_radius
     from softtrack_cli.model.modal_plant import ModalPlant
-    from softtrack_cli.stages.assemble_stage import mechanical_from_artifact
-    from softtrack_cli.stages.synth_stages import loop_from_artifacts
 
     config, out = searched
     assert bool(read(out / "tune.h5", "found"))
@@ -99,7 +99,8 @@ def test_the_chosen_design_is_certified_and_re_proved_from_its_matrices(searched
                       workspace_level=float(art["bound"].read("workspace_level")),
                       reference_state_bound=cert["iss"]["reference"]["x_star_bound"], with_l1=False)
     assert iss.proved and iss.certified
-    mech, h, _ = mechanical_from_artifact(art["assemble"])
+    sampled = sampled_from_artifact(art["assemble"])
+    mech, h = sampled.mech, sampled.h
     assert modal_spectral_radius(design, ModalPlant.from_mechanical(mech, h)).spectral_radius < 1
     record = yaml.safe_load((out / "tune.yaml").read_text())
     assert record["chosen_figures"]["certified"]

@@ -5,6 +5,14 @@ it reads, and a ``compute`` function. :func:`run_stage` does what every stage sh
 validate the config, locate the artifact folder, check the upstream artifacts (kind,
 schema, freshness, recursively), skip the work when the stage's own artifact is already up
 to date (unless ``--force``), and write the result atomically with its provenance.
+
+Layers: the stage modules (``*_stage.py``, ``synth_stages.py``; the registry
+:mod:`softtrack_cli.stage_list` names them) import no other stage module. What several
+stages share lives below them: this module, the setup modules beside them
+(:mod:`.scenario_setup`, :mod:`.nonlinear_setup`, :mod:`.mesh_setup`, :mod:`.design_choice`,
+:mod:`.other_models`, :mod:`.convergence_report`) and the artifact codecs
+(:mod:`softtrack_cli.codecs`), through which every stage reads what another wrote
+(tests/test_stage_layers.py).
 """
 
 from __future__ import annotations

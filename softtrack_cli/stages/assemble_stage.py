@@ -61,10 +61,10 @@ def build_from_mesh(ctx: StageContext, progress) -> MechanicalModel:
     from ..fem.build import assemble_structure, model_from_structure
     from ..fem.mass import density_for_total_mass
     from ..fem.outputs import OutputSpecError, UnknownOutputError
-    from .mesh_stage import body_from_artifact
+    from ..codecs.mesh import body_from_payload
 
     config = ctx.config
-    body = body_from_artifact(ctx.inputs["mesh"])
+    body = body_from_payload(ctx.inputs["mesh"])
     mat, asm = config.material, config.assemble
     density = mat.density if mat.total_mass is None else density_for_total_mass(body.nodes, body.tets, mat.total_mass)
     structure = assemble_structure(
@@ -186,60 +186,6 @@ def backward_euler_damping(freq_hz: np.ndarray, zeta: np.ndarray, h: float) -> n
     return -s_hat.real / np.abs(s_hat)
 
 
-def model_to_payload(mech: MechanicalModel, descriptor, h: float, scheme: str, mass_kind: str) -> dict[str, Any]:
-    """The ``assemble`` artifact payload (layout in docs/artifacts.md)."""
-    return {
-        "M": mech.M,
-        "K": mech.K,
-        "D": mech.D,
-        "H": mech.H,
-        "C_m": mech.C_m,
-        "C_t": mech.C_t,
-        "descriptor": {"E": descriptor.E(), "F": descriptor.F(), "G": descriptor.G()},
-        "measured_names": list(mech.measured_names),
-        "tracked_names": list(mech.tracked_names),
-        "cable_names": list(mech.cable_names),
-        "free_dofs": np.asarray(mech.free_dofs, dtype=np.int64),
-        "n_nodes": int(mech.n_nodes),
-        "pretension": mech.pretension,
-        "tension_min": mech.tension_min,
-        "tension_max": mech.tension_max,
-        "rayleigh_mass": float(mech.rayleigh_mass),
-        "rayleigh_stiffness": float(mech.rayleigh_stiffness),
-        "h": float(h),
-        "scheme": scheme,
-        "mass_kind": mass_kind,
-        **({} if mech.equilibrium is None else {"equilibrium": np.asarray(mech.equilibrium, dtype=float)}),
-    }
-
-
-def mechanical_from_artifact(artifact) -> tuple[MechanicalModel, float, str]:
-    """Rebuild ``(MechanicalModel, h, scheme)`` from an ``assemble`` artifact."""
-    import scipy.sparse as sp
-
-    d = {k: artifact.read(k) for k in artifact.keys() if k not in ("descriptor", "modal")}
-    mech = MechanicalModel(
-        M=sp.csr_matrix(d["M"]),
-        K=sp.csr_matrix(d["K"]),
-        D=sp.csr_matrix(d["D"]),
-        H=sp.csr_matrix(d["H"]),
-        C_m=sp.csr_matrix(d["C_m"]),
-        C_t=sp.csr_matrix(d["C_t"]),
-        measured_names=tuple(d["measured_names"]),
-        tracked_names=tuple(d["tracked_names"]),
-        cable_names=tuple(d["cable_names"]),
-        free_dofs=np.asarray(d["free_dofs"]),
-        n_nodes=int(d["n_nodes"]),
-        pretension=np.asarray(d["pretension"], dtype=float),
-        tension_min=np.asarray(d["tension_min"], dtype=float),
-        tension_max=np.asarray(d["tension_max"], dtype=float),
-        rayleigh_mass=float(d["rayleigh_mass"]),
-        rayleigh_stiffness=float(d["rayleigh_stiffness"]),
-        equilibrium=np.asarray(d["equilibrium"], dtype=float) if "equilibrium" in d else None,
-    )
-    return mech, float(d["h"]), str(d["scheme"])
-
-
 def completion_to_payload(completion) -> dict[str, Any]:
     """The ``completion`` group of ``model.h5`` (docs/artifacts.md)."""
     return {
@@ -267,9 +213,11 @@ COMPLETION_REASON = (
 
 
 def compute(ctx: StageContext) -> StageOutput:
+    from ..codecs.model import sampled_to_payload
+    from ..codecs.sampled import SampledModel
     from ..fem.completion import complete_model
     from ..fem.modal import natural_frequencies
-    from ..model.descriptor import DescriptorModel
+    from .convergence_report import discretisation_error
 
     asm = ctx.config.assemble
     completion = None
@@ -282,7 +230,8 @@ def compute(ctx: StageContext) -> StageOutput:
             progress("completing the tracking", 0.72)
             mech, completion = complete_model(mech)
         progress("descriptor model", 0.75)
-        descriptor = DescriptorModel.from_mechanical(mech, asm.h, asm.scheme)
+        sampled = SampledModel(mech, asm.h, asm.scheme)
+        descriptor = sampled.descriptor()
         progress("natural frequencies", 0.8)
         n_modes = min(asm.n_modes, mech.n - 2)
         modal = natural_frequencies(
@@ -293,10 +242,8 @@ def compute(ctx: StageContext) -> StageOutput:
             rayleigh_stiffness=mech.rayleigh_stiffness,
         )
     be_zeta = backward_euler_damping(modal.frequencies_hz, modal.damping_ratios, asm.h)
-    payload = model_to_payload(mech, descriptor, asm.h, asm.scheme, asm.mass)
+    payload = sampled_to_payload(sampled, mass_kind=asm.mass)
     payload["element"] = asm.element if asm.source == "mesh" else "files"
-    from .convergence_stage import discretisation_error
-
     error = (
         discretisation_error(ctx.config, ctx.out_dir, modal.frequencies_hz)
         if asm.source == "mesh"

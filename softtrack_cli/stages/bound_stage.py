@@ -2,54 +2,14 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..config import PipelineConfig
-from ..reduction.types import ReducedModel
 from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
-
-
-def reduced_from_artifact(artifact) -> ReducedModel:
-    """Rebuild the ReducedModel from a ``reduce`` artifact."""
-    d = artifact.read_all()
-    A_cont = d["A_cont"] if np.size(d["A_cont"]) else None
-    B_cont = d["B_cont"] if np.size(d["B_cont"]) else None
-    return ReducedModel(
-        A=d["A"], B=d["B"], C_m=d["C_m"], C_t=d["C_t"], V=d["V"], W=d["W"], h=float(d["h"]),
-        method=str(d["method"]), design=str(d["design"]), A_cont=A_cont, B_cont=B_cont,
-        info=json.loads(d["info_json"]),
-    )
-
-
-def impulse_payload(prefix) -> dict[str, Any]:
-    """An :class:`~softtrack_cli.simulate.plant.ImpulsePrefix` as artifact entries."""
-    return {"markov": prefix.markov, "energy": prefix.energy, "state": prefix.state.to_vector(),
-            "substeps": int(prefix.substeps), "rho_inf": float(prefix.rho_inf)}
-
-
-def impulse_from_artifact(artifact):
-    """The cable columns' impulse response a ``bound`` artifact stores, or None (method
-    ``direct``, or the design model as the plant).
-
-    Returns
-    -------
-    ImpulsePrefix or None
-    """
-    from ..simulate.plant import ImpulsePrefix, PlantState
-
-    if "cable_impulse" not in artifact.keys():
-        return None
-    d = artifact.read("cable_impulse")
-    markov = np.asarray(d["markov"], float)
-    state = np.asarray(d["state"], float)
-    return ImpulsePrefix(markov=markov, energy=np.asarray(d["energy"], float),
-                         state=PlantState.from_vector(np.asfortranarray(state), state.shape[0] // 3),
-                         substeps=int(d["substeps"]), rho_inf=float(d["rho_inf"]))
 
 
 def _upstream(config: PipelineConfig) -> tuple[str, ...]:
@@ -61,13 +21,15 @@ def compute(ctx: StageContext) -> StageOutput:
     from ..bound.residual import modelling_error_bound, simulate_projected
     from ..bound.sampling import TensionBox, workspace_inputs
     from ..bound.workspace import tip_workspace
-    from ..model.descriptor import DescriptorModel, DiscreteSystem
+    from ..codecs.impulse import IMPULSE_GROUP, impulse_to_payload
+    from ..codecs.model import sampled_from_artifact
+    from ..codecs.reduced import reduced_from_payload
     from ..simulate.plant import AccuratePlant, ParameterError
-    from .assemble_stage import mechanical_from_artifact
 
     section, plant_cfg = ctx.config.bound, ctx.config.plant
-    mech, h, scheme = mechanical_from_artifact(ctx.inputs["assemble"])
-    reduced = reduced_from_artifact(ctx.inputs["reduce"])
+    sampled = sampled_from_artifact(ctx.inputs["assemble"])
+    mech, h = sampled.mech, sampled.h
+    reduced = reduced_from_payload(ctx.inputs["reduce"])
     if section.body_length is not None:
         body_length = section.body_length
     elif "mesh" in ctx.inputs:
@@ -88,7 +50,7 @@ def compute(ctx: StageContext) -> StageOutput:
             if section.plant == "accurate":
                 simulator = AccuratePlant.from_mechanical(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
             else:
-                simulator = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
+                simulator = sampled.design_system()
         except ParameterError as exc:
             raise config_error(f"bound -> {exc.parameter}", str(exc)) from None
         progress("simulating", 0.1)
@@ -134,7 +96,7 @@ def compute(ctx: StageContext) -> StageOutput:
     }
     if projected.impulse is not None:
         # the cable columns' impulse response on the accurate plant: stage simulate continues it
-        payload["cable_impulse"] = impulse_payload(projected.impulse)
+        payload[IMPULSE_GROUP] = impulse_to_payload(projected.impulse)
 
     def plots() -> Path:
         from ..plots import plot_eps_series, plot_workspace

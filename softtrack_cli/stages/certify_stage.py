@@ -35,18 +35,18 @@ def _upstream(config: PipelineConfig) -> tuple[str, ...]:
 
 
 def compute(ctx: StageContext) -> StageOutput:
+    from ..codecs.design import loop_from_artifacts
+    from ..codecs.model import sampled_from_artifact
     from ..lmi.certificate import certify_iss, verdict
     from ..lmi.fullorder import full_order_spectral_radius
-    from ..model.descriptor import DescriptorModel, DiscreteSystem
     from ..simulate.closed_loop import ActuatorLimits
     from ..simulate.plant import AccuratePlant
     from ..simulate.scenarios import static_gain
-    from .assemble_stage import mechanical_from_artifact
     from .scenario_setup import reference_coverage, shaped_scenarios
-    from .synth_stages import loop_from_artifacts
 
     cfg, plant_cfg = ctx.config.certify, ctx.config.plant
-    mech, h, scheme = mechanical_from_artifact(ctx.inputs["assemble"])
+    sampled = sampled_from_artifact(ctx.inputs["assemble"])
+    mech, h = sampled.mech, sampled.h
     bound = ctx.inputs["bound"]
     design = loop_from_artifacts(ctx.inputs["reduce"], ctx.inputs["synth-observer"], ctx.inputs["synth-controller"])
     eta = float(bound.read("eta"))
@@ -73,7 +73,7 @@ def compute(ctx: StageContext) -> StageOutput:
             solver=cfg.solver, margin=cfg.margin, with_l1=cfg.with_l1, reference_state_bound=x_star,
         )
         progress("full-order loop, design model", 0.5)
-        design_plant = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
+        design_plant = sampled.design_system()
         rho_design = full_order_spectral_radius(design, design_plant, mech.C_m, mech.C_t, k=cfg.arpack_k, tol=cfg.arpack_tol)
         progress("full-order loop, the robot's exact sampled plant", 0.7)
         rho_robot, robot_method = _robot_radius(design, mech, h, cfg, plant_cfg)
@@ -87,12 +87,12 @@ def compute(ctx: StageContext) -> StageOutput:
                      "tracked": tuple(mech.tracked_names)}
             for j, om in enumerate(other_models(ctx.config, ctx.base_dir, ctx.out_dir, ctx.reporter)):
                 progress(f"other model {om['name']}", 0.8 + 0.15 * j / len(cfg.other_models))
-                other = om["mech"]
+                other, other_h = om["sampled"].mech, om["sampled"].h
                 try:
                     match_names(names, {"cables": tuple(other.cable_names), "measured": tuple(other.measured_names),
                                         "tracked": tuple(other.tracked_names)}, om["name"])
-                    if abs(om["h"] - h) > 1e-12 * h:
-                        raise InputError(f"model {om['name']!r} was assembled at h = {om['h']} s, the design at {h} s")
+                    if abs(other_h - h) > 1e-12 * h:
+                        raise InputError(f"model {om['name']!r} was assembled at h = {other_h} s, the design at {h} s")
                 except InputError as exc:
                     raise config_error(f"certify -> other_models -> [{j}]", str(exc)) from None
                 chk = check_on_model(design, other, h, shaped, limits, name=om["name"],
@@ -275,9 +275,9 @@ def _matrix(iss, name: str) -> np.ndarray:
 def _yaml(record: dict) -> str:
     import yaml
 
-    from .simulate_stage import _plain
+    from ..codecs.plain import plain
 
-    return yaml.safe_dump(_plain(record), sort_keys=False, allow_unicode=True)
+    return yaml.safe_dump(plain(record), sort_keys=False, allow_unicode=True)
 
 
 def outcome(artifact) -> str | None:

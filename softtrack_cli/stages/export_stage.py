@@ -89,12 +89,12 @@ def _references(ctx: StageContext, mech, design, limits, G) -> dict[str, Any]:
 
 
 def compute(ctx: StageContext) -> StageOutput:
+    from ..codecs.design import loop_from_artifacts
+    from ..codecs.model import sampled_from_artifact
     from ..export.bundle import build_bundle
     from ..runtime import BUNDLE_FILE, bundle_text
     from ..simulate.closed_loop import ActuatorLimits
     from ..simulate.scenarios import static_gain
-    from .assemble_stage import mechanical_from_artifact
-    from .synth_stages import loop_from_artifacts
 
     cfg, sim = ctx.config.export, ctx.config.simulate
     certificate = ctx.inputs["certify"]
@@ -105,7 +105,7 @@ def compute(ctx: StageContext) -> StageOutput:
             f"export: the design is NOT certified for the robot (certify verdict: {verdict}; see "
             f"{certificate.path.with_suffix('.yaml')}), so {', '.join(cfg.formats)} is refused; "
             "pass --allow-uncertified (export.allow_uncertified: true) to export it anyway, marked as such")
-    mech, _, _ = mechanical_from_artifact(ctx.inputs["assemble"])
+    mech = sampled_from_artifact(ctx.inputs["assemble"]).mech
     design = loop_from_artifacts(ctx.inputs["reduce"], ctx.inputs["synth-observer"], ctx.inputs["synth-controller"])
     if sim.feedforward and design.feedforward is None:
         raise config_error("simulate -> feedforward", "the controller was designed without feedforward")

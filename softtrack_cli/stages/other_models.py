@@ -39,7 +39,8 @@ def derived_config(config: PipelineConfig, overrides: dict[str, Any], where: str
 
 
 def other_models(config: PipelineConfig, base_dir: Path, out_dir: Path, reporter) -> list[dict]:
-    """Each configured other model: ``{"name", "mech", "h", "source", "content_hash"}``.
+    """Each configured other model: ``{"name", "sampled", "source", "content_hash"}``
+    (``sampled``: its :class:`~softtrack_cli.codecs.sampled.SampledModel`).
 
     Raises
     ------
@@ -48,8 +49,8 @@ def other_models(config: PipelineConfig, base_dir: Path, out_dir: Path, reporter
     """
     from ..artifacts import open_artifact
     from ..ui import Reporter
+    from ..codecs.model import sampled_from_artifact
     from . import run_stage_for
-    from .assemble_stage import mechanical_from_artifact
 
     quiet = Reporter(quiet=True)
     out = []
@@ -75,7 +76,6 @@ def other_models(config: PipelineConfig, base_dir: Path, out_dir: Path, reporter
             reporter.info(f"certify: model {spec.name!r}: mesh and assemble into {target}")
             run_stage_for("mesh", cfg, bdir, target, reporter=quiet)
             art = open_artifact(run_stage_for("assemble", cfg, bdir, target, reporter=quiet), "assemble")
-        mech, h, _ = mechanical_from_artifact(art)
-        out.append({"name": spec.name, "mech": mech, "h": h, "source": source,
+        out.append({"name": spec.name, "sampled": sampled_from_artifact(art), "source": source,
                     "content_hash": art.content_hash})
     return out

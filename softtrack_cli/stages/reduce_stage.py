@@ -167,32 +167,22 @@ def frequency_response(system, reduced_be, design_model, which: str, h: float, n
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-def _jsonable(value: Any) -> Any:
-    """JSON form of the numbers a method's ``info`` holds (complex shifts as [re, im])."""
-    if isinstance(value, np.ndarray):
-        return value.tolist() if not np.iscomplexobj(value) else [[z.real, z.imag] for z in value.ravel()]
-    if isinstance(value, (complex, np.complexfloating)):
-        return [float(value.real), float(value.imag)]
-    if isinstance(value, np.generic):
-        return value.item()
-    return str(value)
-
-
 def compute(ctx: StageContext) -> StageOutput:
-    from ..model.descriptor import DescriptorModel, DiscreteSystem
+    from ..codecs.model import sampled_from_artifact
+    from ..codecs.reduced import reduced_to_payload
     from ..reduction.norms import h2_errors, hinf_errors, impulse_response
     from ..reduction.prereduce import (PREREDUCE_AUTO_MIN_STATES, PREREDUCE_NEGLIGIBLE_ERROR, prereduce,
                                        use_prereduction)
     from ..reduction.projection import reduced_outputs
-    from .assemble_stage import mechanical_from_artifact
 
     section = ctx.config.reduce
-    mech, h, scheme = mechanical_from_artifact(ctx.inputs["assemble"])
+    sampled = sampled_from_artifact(ctx.inputs["assemble"])
+    mech, h = sampled.mech, sampled.h
     max_order = 2 * mech.n - 1
     for key, orders in (("table_orders", section.table_orders), ("candidate_orders", section.candidate_orders)):
         if max(orders) > max_order:
             raise config_error(f"reduce -> {key}", f"orders must be below the full order {2 * mech.n}")
-    system = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
+    system = sampled.design_system()
     rows: list[list[Any]] = []
     with ctx.reporter.progress("reduce") as progress:
         progress("full-order impulse response", 0.02)
@@ -287,11 +277,7 @@ def compute(ctx: StageContext) -> StageOutput:
         ctx.reporter.warn(f"r = {final.r} ≤ m = {final.m}: stage bound needs r > m")
 
     payload = {
-        "A": final.A, "B": final.B, "C_m": final.C_m, "C_t": final.C_t, "V": final.V, "W": final.W,
-        "h": float(final.h), "method": final.method, "design": final.design, "order": int(final.r),
-        "A_cont": final.A_cont if final.A_cont is not None else np.zeros((0, 0)),
-        "B_cont": final.B_cont if final.B_cont is not None else np.zeros((0, 0)),
-        "info_json": json.dumps(final.info, default=_jsonable, sort_keys=True),
+        **reduced_to_payload(final),
         "spectral_radius": float(np.max(np.abs(np.linalg.eigvals(final.A)))),
         "full_h2_norm": float(full.h2_norm),
         "h2_error_relative": float(err_be.relative),

@@ -51,14 +51,13 @@ def _continues_bound(config: PipelineConfig) -> bool:
 
 
 def compute(ctx: StageContext) -> StageOutput:
+    from ..codecs.design import loop_from_artifacts
+    from ..codecs.impulse import impulse_from_artifact
+    from ..codecs.model import sampled_from_artifact
     from ..errors import InputError
     from ..simulate.closed_loop import ActuatorLimits, FullOrderPlant, ImpulseResponsePlant, force_directions, point_load
     from ..simulate.metrics import scenario_metrics
     from ..simulate.scenarios import impulse_horizons, run_baseline, run_scenario, static_gain
-    from .assemble_stage import mechanical_from_artifact
-    from .bound_stage import impulse_from_artifact
-    from .synth_stages import loop_from_artifacts
-
     from .scenario_setup import shaped_scenarios
 
     cfg, plant_cfg = ctx.config.simulate, ctx.config.plant
@@ -66,7 +65,8 @@ def compute(ctx: StageContext) -> StageOutput:
         from .nonlinear_setup import covered
 
         covered(ctx.config, "simulate -> nonlinear")  # before any work
-    mech, h, scheme = mechanical_from_artifact(ctx.inputs["assemble"])
+    sampled = sampled_from_artifact(ctx.inputs["assemble"])
+    mech, h = sampled.mech, sampled.h
     design = loop_from_artifacts(ctx.inputs["reduce"], ctx.inputs["synth-observer"], ctx.inputs["synth-controller"])
     if cfg.feedforward and design.feedforward is None:
         raise config_error("simulate -> feedforward", "the controller was designed without feedforward (controller.feedforward: false)")
@@ -95,7 +95,8 @@ def compute(ctx: StageContext) -> StageOutput:
             full = FullOrderPlant.accurate(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf, load=load,
                                            force_basis=basis, W=design.reduced.W)
         else:
-            full = FullOrderPlant.backward_euler(mech, h, scheme=scheme, load=load, force_basis=basis, W=design.reduced.W)
+            full = FullOrderPlant.backward_euler(mech, h, scheme=sampled.scheme, load=load, force_basis=basis,
+                                                 W=design.reduced.W)
         plant = full
         continued = 0
         if cfg.fast:
@@ -112,12 +113,12 @@ def compute(ctx: StageContext) -> StageOutput:
                 full.close()
         nonlinear = None
         if cfg.nonlinear:
-            from .mesh_stage import body_from_artifact
+            from ..codecs.mesh import body_from_payload
             from .nonlinear_setup import nonlinear_plant
 
             progress("the nonlinear plant: its equilibrium", 0.3)
             t0 = time.perf_counter()
-            nonlinear = nonlinear_plant(ctx.config, body_from_artifact(ctx.inputs["mesh"]), mech, h,
+            nonlinear = nonlinear_plant(ctx.config, body_from_payload(ctx.inputs["mesh"]), mech, h,
                                         where="simulate -> nonlinear", load=load, force_basis=basis,
                                         W=design.reduced.W)
             timings["nonlinear_build_s"] = time.perf_counter() - t0
@@ -169,8 +170,9 @@ def compute(ctx: StageContext) -> StageOutput:
     def side_files() -> Path:
         import yaml
 
-        from ..plots import plot_scenario
         from ..artifacts import write_text_atomic
+        from ..codecs.plain import plain
+        from ..plots import plot_scenario
 
         for name, (res, base, sc, res_nl) in results.items():
             axes = sc.info.get("axes") or []
@@ -178,7 +180,7 @@ def compute(ctx: StageContext) -> StageOutput:
             plot_scenario(ctx.out_dir / f"simulate_{name}.png", res, base, sc.wanted, names, mech.cable_names, limits,
                           plane=plane, nonlinear=res_nl)
         path = ctx.out_dir / "metrics.yaml"
-        write_text_atomic(path, yaml.safe_dump(_plain(metrics), sort_keys=False))
+        write_text_atomic(path, yaml.safe_dump(plain(metrics), sort_keys=False))
         return path
 
     def summary(reporter) -> None:
@@ -333,22 +335,6 @@ def _signals(res, wanted) -> dict[str, np.ndarray]:
         "u_command": res.u_command, "tension": res.tension, "saturation": res.saturation.astype(np.int8),
         "x_r": res.x_r, "x_hat": res.x_hat, "x_i": res.x_i, "force": res.force,
     }
-
-
-def _plain(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        return float(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
 
 
 def _mm(v) -> str:

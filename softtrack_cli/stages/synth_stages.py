@@ -17,9 +17,9 @@ import numpy as np
 
 from .. import __version__
 from ..artifacts import write_text_atomic
-from ..lmi.loop import LoopDesign
 from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, register
+from .design_choice import effective_section, uses_tune
 
 
 def _check_payload(check) -> dict[str, Any]:
@@ -44,13 +44,13 @@ def _check_payload(check) -> dict[str, Any]:
 
 
 def compute_observer(ctx: StageContext) -> StageOutput:
+    from ..codecs.design import observer_gains_to_payload
+    from ..codecs.reduced import reduced_from_payload
     from ..lmi.scaling import design_observer_physical
-    from .bound_stage import reduced_from_artifact
-
-    from .tune_stage import effective_section
+    from ..tune.evaluate import ObserverGains
 
     cfg = effective_section(ctx.config, "observer", ctx.inputs.get("tune"))
-    reduced = reduced_from_artifact(ctx.inputs["reduce"])
+    reduced = reduced_from_payload(ctx.inputs["reduce"])
     with ctx.reporter.progress("synth-observer") as progress:
         result = design_observer_physical(
             reduced,
@@ -66,10 +66,10 @@ def compute_observer(ctx: StageContext) -> StageOutput:
         )
     design, K_o, C_o, physical_check = result.design, result.K_o, result.C_o, result.check
     scaling, rho_phys = result.scaling, result.spectral_radius
+    gains = ObserverGains(A_o=design.A_o, B_o=design.B_o, C_o=C_o, K_o=K_o, q_d=int(design.q_d),
+                          alpha_o=float(design.alpha_o), gamma_o=float(design.gamma_o), spectral_radius=rho_phys)
     payload = {
-        "K_o": K_o, "P_o": design.P_o, "A_o": design.A_o, "B_o": design.B_o, "C_o": C_o,
-        "output_scale": scaling.measured, "spectral_radius_physical": rho_phys,
-        "E": design.E, "q_d": int(design.q_d), "gamma_o": float(design.gamma_o), "alpha_o": float(design.alpha_o),
+        **observer_gains_to_payload(gains), "P_o": design.P_o, "output_scale": scaling.measured, "E": design.E,
         "alpha_o_max": float(design.alpha_o_max) if design.alpha_o_max is not None else float("nan"),
         "spectral_radius": float(design.spectral_radius), "kappa": float(design.kappa),
         "gain_weight": float(design.gain_weight), "margin": float(design.margin),
@@ -119,13 +119,13 @@ def _verdict(check) -> str:
 
 
 def compute_controller(ctx: StageContext) -> StageOutput:
+    from ..codecs.design import controller_gains_to_payload
+    from ..codecs.reduced import reduced_from_payload
     from ..lmi.scaling import design_controller_physical
-    from .bound_stage import reduced_from_artifact
-
-    from .tune_stage import effective_section
+    from ..tune.evaluate import ControllerGains
 
     cfg = effective_section(ctx.config, "controller", ctx.inputs.get("tune"))
-    reduced = reduced_from_artifact(ctx.inputs["reduce"])
+    reduced = reduced_from_payload(ctx.inputs["reduce"])
     q_d = int(ctx.inputs["synth-observer"].read("q_d"))
     with ctx.reporter.progress("synth-controller") as progress:
         result = design_controller_physical(
@@ -149,17 +149,17 @@ def compute_controller(ctx: StageContext) -> StageOutput:
         )
     design, reference, L_i, K_c = result.design, result.reference, result.L_i, result.K_c
     feedforward, rho_phys, S_t = result.feedforward, result.spectral_radius, result.scaling.tracked
+    gains = ControllerGains(A_s=reference.A_s, B_s=reference.B_s, C_s=reference.C_s, kind=reference.kind,
+                            L=design.L, L_star=design.L_star, L_i=L_i, feedforward=feedforward,
+                            alpha_c=float(design.alpha_c), spectral_radius=rho_phys)
     payload = {
-        "K_c": K_c, "L": design.L, "L_star": design.L_star, "L_i": L_i, "X_t_scaled": design.X_t,
-        "output_scale": S_t, "spectral_radius_physical": rho_phys,
+        **controller_gains_to_payload(gains), "K_c": K_c, "X_t_scaled": design.X_t, "output_scale": S_t,
         "beta_t": float(design.beta_t), "gamma_t": float(design.gamma_t), "omega_t": float(design.omega_t),
-        "mu": float(design.mu), "alpha_c": float(design.alpha_c), "kappa_c": float(design.kappa_c),
+        "mu": float(design.mu), "kappa_c": float(design.kappa_c),
         "rho_u": float(design.rho_u), "u_basis": design.u_basis, "spectral_radius": float(design.spectral_radius),
-        "feedforward": feedforward if feedforward is not None else np.zeros((0, 0)),
         "structure": design.structure, "uncertainty": design.uncertainty,
         "weights": {k: float(v) for k, v in design.weights.items()},
         "margin": float(design.margin), "integral_rcond": float(design.integral_rcond),
-        "reference": {"A_s": reference.A_s, "B_s": reference.B_s, "C_s": reference.C_s, "kind": reference.kind},
         "checks": {"lmi": _check_payload(design.lmi_check), "gain": _check_payload(design.gain_check)},
         "solver": design.solver, "status": design.status,
     }
@@ -208,29 +208,8 @@ def compute_controller(ctx: StageContext) -> StageOutput:
                        timings={"solve_s": float(design.solve_time_s)})
 
 
-def loop_from_artifacts(reduce_art, observer_art, controller_art) -> LoopDesign:
-    """The designed loop from the three artifacts (what certify and simulate use)."""
-    from .bound_stage import reduced_from_artifact
-
-    reduced = reduced_from_artifact(reduce_art)
-    ff = controller_art.read("feedforward")
-    return LoopDesign(
-        reduced=reduced,
-        A_o=observer_art.read("A_o"), B_o=observer_art.read("B_o"), C_o=observer_art.read("C_o"),
-        K_o=observer_art.read("K_o"), q_d=int(observer_art.read("q_d")),
-        A_s=controller_art.read("reference/A_s"), B_s=controller_art.read("reference/B_s"),
-        C_s=controller_art.read("reference/C_s"),
-        L=controller_art.read("L"), L_star=controller_art.read("L_star"), L_i=controller_art.read("L_i"),
-        feedforward=ff if np.size(ff) else None,
-        alpha_o=float(observer_art.read("alpha_o")), alpha_c=float(controller_art.read("alpha_c")),
-        reference_kind=str(controller_art.read("reference/kind")),
-    )
-
-
 def _tuned(config) -> tuple[str, ...]:
-    """``("tune",)`` when the design's free choices come from the search (stages/tune_stage.py)."""
-    from .tune_stage import uses_tune
-
+    """``("tune",)`` when the design's free choices come from the search (stages/design_choice.py)."""
     return ("tune",) if uses_tune(config) else ()
 
 

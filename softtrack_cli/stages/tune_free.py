@@ -1,5 +1,5 @@
 """``python -m softtrack_cli.stages.tune_free CONFIG``: ``yes`` when ``run`` searches the config's
-design (:func:`~softtrack_cli.stages.tune_stage.uses_tune`), else ``no``; the Makefile asks it."""
+design (:func:`~softtrack_cli.stages.design_choice.uses_tune`), else ``no``; the Makefile asks it."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ def main(argv: list[str]) -> int:
     """Print ``yes`` or ``no``; exit 2 on a bad config (its message on stderr)."""
     from ..config import load_config
     from ..errors import SofttrackError
-    from .tune_stage import uses_tune
+    from .design_choice import uses_tune
 
     if len(argv) != 1:
         print("usage: python -m softtrack_cli.stages.tune_free CONFIG", file=sys.stderr)

@@ -7,8 +7,8 @@ mesh refined by ``tune.refined_model``), searches the design's free choices on a
 (the check ``certify`` makes by ARPACK) and writes ``tune.h5``, ``tune.yaml`` (the chosen keys,
 to paste into a config), ``tune_front.png`` and the front's table.
 
-When the config leaves the design free (:func:`uses_tune`), ``synth-observer`` and
-``synth-controller`` read the chosen keys from ``tune.h5`` (:func:`effective_section`) and list
+When the config leaves the design free (:func:`~.design_choice.uses_tune`), ``synth-observer`` and
+``synth-controller`` read the chosen keys from ``tune.h5`` (:func:`~.design_choice.effective_section`) and list
 ``tune`` upstream, so the ordinary stages make exactly the chosen design.
 
 Nothing certified: the artifact records the reasons (softtrack_cli/tune/explain.py) and the
@@ -32,37 +32,6 @@ from . import Stage, StageContext, StageOutput, config_error, register
 
 #: Rows of the Pareto front printed by the stage (tune.yaml and tune.h5 keep them all).
 FRONT_ROWS_SHOWN = 12
-
-
-def uses_tune(config: PipelineConfig) -> bool:
-    """Whether ``synth-observer`` and ``synth-controller`` take their free choices from the
-    search: ``tune.enabled`` is ``auto`` and the config sets none of the searched keys
-    (:data:`~softtrack_cli.tune.space.OBSERVER_KEYS`, :data:`~softtrack_cli.tune.space.CONTROLLER_KEYS`)."""
-    from ..tune.space import design_is_free
-
-    return config.tune.enabled == "auto" and design_is_free(config.observer.model_fields_set,
-                                                            config.controller.model_fields_set)
-
-
-def effective_section(config: PipelineConfig, section: str, tune_artifact) -> Any:
-    """The ``observer`` or ``controller`` section with the search's chosen keys (when the
-    design is free and ``tune_artifact`` is given), else as configured.
-
-    Raises
-    ------
-    ArtifactError
-        The artifact has no chosen design (nothing certified).
-    """
-    from ..errors import ArtifactError
-
-    cfg = getattr(config, section)
-    if tune_artifact is None:
-        return cfg
-    if not bool(tune_artifact.read("found")):
-        raise ArtifactError(f"{tune_artifact.path}: the design search certified no design (see tune.yaml); "
-                            "give the design keys in the config, or change what tune.yaml suggests")
-    chosen = json.loads(tune_artifact.read("chosen_json"))[section]
-    return cfg.model_copy(update=chosen)
 
 
 def _trajectory_files(config: PipelineConfig, base_dir: Path) -> list[Path]:
@@ -151,12 +120,12 @@ def _other_plants(ctx: StageContext, mech, h: float, basis, marker: str) -> list
              "tracked": tuple(mech.tracked_names)}
     out = []
     for j, om in enumerate(other_models(config, ctx.base_dir, ctx.out_dir, ctx.reporter)):
-        other = om["mech"]
+        other, other_h = om["sampled"].mech, om["sampled"].h
         try:
             match_names(names, {"cables": tuple(other.cable_names), "measured": tuple(other.measured_names),
                                 "tracked": tuple(other.tracked_names)}, om["name"])
-            if abs(om["h"] - h) > 1e-12 * h:
-                raise InputError(f"model {om['name']!r} was assembled at h = {om['h']} s, the design at {h} s")
+            if abs(other_h - h) > 1e-12 * h:
+                raise InputError(f"model {om['name']!r} was assembled at h = {other_h} s, the design at {h} s")
             load = point_load(other, marker) if basis.shape[1] else None
             plant = ModalPlant.from_mechanical(other, h, load=load, force_basis=basis if load is not None else None)
         except InputError as exc:
@@ -175,7 +144,8 @@ def prepare(ctx: StageContext, progress=None):
     problem : Problem
     space : SearchSpace
     context : dict
-        ``mech``, ``h``, ``scheme``, ``reduced`` (with its bases), ``coverage``.
+        ``sampled`` (the robot's :class:`~softtrack_cli.codecs.sampled.SampledModel`),
+        ``reduced`` (with its bases), ``coverage``, ``x_star``.
 
     Raises
     ------
@@ -188,9 +158,9 @@ def prepare(ctx: StageContext, progress=None):
     from ..model.modal_plant import ModalPlant
     from ..simulate.closed_loop import ActuatorLimits, force_directions, point_load
     from ..simulate.scenarios import static_gain
+    from ..codecs.model import sampled_from_artifact
+    from ..codecs.reduced import reduced_from_payload
     from ..tune.evaluate import Problem
-    from .assemble_stage import mechanical_from_artifact
-    from .bound_stage import reduced_from_artifact
     from .scenario_setup import reference_coverage, shaped_scenarios
 
     def report(msg: str, frac: float) -> None:
@@ -199,8 +169,9 @@ def prepare(ctx: StageContext, progress=None):
 
     config = ctx.config
     ocfg, ccfg, sim, cert = config.observer, config.controller, config.simulate, config.certify
-    mech, h, scheme = mechanical_from_artifact(ctx.inputs["assemble"])
-    reduced_full = reduced_from_artifact(ctx.inputs["reduce"])
+    sampled = sampled_from_artifact(ctx.inputs["assemble"])
+    mech, h = sampled.mech, sampled.h
+    reduced_full = reduced_from_payload(ctx.inputs["reduce"])
     r = reduced_full.r
     reduced = replace(reduced_full, V=np.zeros((0, r)), W=np.zeros((0, r)))   # the designs do not use the bases
     bound = ctx.inputs["bound"]
@@ -249,7 +220,7 @@ def prepare(ctx: StageContext, progress=None):
                          "margin": cert.margin, "with_l1": False},
         loop_options={"anti_windup": sim.anti_windup, "back_calculation_gain": sim.back_calculation_gain},
     )
-    context = {"mech": mech, "h": h, "scheme": scheme, "reduced": reduced_full, "coverage": coverage,
+    context = {"sampled": sampled, "reduced": reduced_full, "coverage": coverage,
                "x_star": x_star}
     return problem, _space(config), context
 
@@ -280,7 +251,8 @@ def compute(ctx: StageContext) -> StageOutput:
     workers, scheduler = requested()
     with ctx.reporter.progress("tune") as progress:
         problem, space, context = prepare(ctx, lambda msg, f: progress(msg, 0.08 * f))
-        mech, h, scheme, reduced_full = context["mech"], context["h"], context["scheme"], context["reduced"]
+        sampled, reduced_full = context["sampled"], context["reduced"]
+        mech = sampled.mech
         coverage, x_star = context["coverage"], context["x_star"]
         eta, c, r = problem.eta, problem.workspace_level, reduced_full.r
         with open_runner(workers, scheduler) as runner:
@@ -289,7 +261,7 @@ def compute(ctx: StageContext) -> StageOutput:
             result = search(problem, space, runner,
                             progress=lambda msg, f: progress(msg, 0.08 + 0.85 * f))
         progress("the chosen design on the backward-Euler design model", 0.95)
-        chosen, design_radius = _confirm(result, mech, h, scheme, reduced_full, config.certify,
+        chosen, design_radius = _confirm(result, sampled, reduced_full, config.certify,
                                           config.tune.fastest_on, config.tune.tracking_limit,
                                           config.tune.radius_limit)
     reasons = []
@@ -305,10 +277,10 @@ def compute(ctx: StageContext) -> StageOutput:
         import yaml
 
         from ..artifacts import write_text_atomic
-        from .simulate_stage import _plain
+        from ..codecs.plain import plain
 
         path = ctx.out_dir / "tune.yaml"
-        write_text_atomic(path, yaml.safe_dump(_plain(record), sort_keys=False, allow_unicode=True))
+        write_text_atomic(path, yaml.safe_dump(plain(record), sort_keys=False, allow_unicode=True))
         return path
 
     def plot() -> Path:
@@ -346,11 +318,10 @@ def _cpu(result) -> dict[str, float]:
             "checks_cpu_s": float(sum(ev.cpu_seconds for ev in result.evaluations))}
 
 
-def _confirm(result, mech, h, scheme, reduced_full, cert, fastest_on, tracking_limit=None, radius_limit=None):
+def _confirm(result, sampled, reduced_full, cert, fastest_on, tracking_limit=None, radius_limit=None):
     """The fastest certified candidate whose loop is also stable on the backward-Euler design
     model (ARPACK, as ``certify``), trying the certified ones in order; and the radii found."""
     from ..lmi.fullorder import full_order_spectral_radius
-    from ..model.descriptor import DescriptorModel, DiscreteSystem
     from ..tune.evaluate import loop_of
     from ..tune.pareto import fastest_key
 
@@ -359,7 +330,8 @@ def _confirm(result, mech, h, scheme, reduced_full, cert, fastest_on, tracking_l
                        key=lambda ev: fastest_key(ev, result.models, fastest_on, tracking_limit, radius_limit))
     if not certified:
         return None, radii
-    plant = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
+    plant = sampled.design_system()
+    mech = sampled.mech
     for ev in certified:
         obs, ctl = result.designs[ev.observer], result.designs[ev.controller]
         design = loop_of(reduced_full, obs.gains, ctl.gains)
@@ -474,9 +446,9 @@ def _payload(result, chosen, record) -> dict:
 
 
 def _jsonable(obj):
-    from .simulate_stage import _plain
+    from ..codecs.plain import plain
 
-    out = _plain(obj)
+    out = plain(obj)
     if isinstance(out, float) and not math.isfinite(out):
         return None
     if isinstance(out, dict):

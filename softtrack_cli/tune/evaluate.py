@@ -274,7 +274,7 @@ def _reason(what: str, exc: BaseException) -> str:
 
 def loop_of(reduced, obs: ObserverGains, ctl: ControllerGains):
     """The :class:`~softtrack_cli.lmi.loop.LoopDesign` of two designs (as
-    :func:`~softtrack_cli.stages.synth_stages.loop_from_artifacts` rebuilds it from the stored
+    :func:`~softtrack_cli.codecs.design.loop_from_artifacts` rebuilds it from the stored
     artifacts: the same arrays)."""
     from ..lmi.loop import LoopDesign
 
