@@ -22,6 +22,11 @@ all: $(OUT)/simulation.h5 $(OUT)/certificate.h5 $(OUT)/export.h5
 
 tune: $(OUT)/tune.h5
 
+# One rule per stage of `softtrack run`, named by its artifact file; the stages, their files and
+# what each may read come from softtrack_cli/stage_list.py and the stages' own upstream lists
+# (`python -m softtrack_cli.stage_list` prints them), and tests/test_makefile.py checks these rules
+# against them for every bundled config.
+
 # softtrack's own sources: an artifact written by other code is stale (docs/artifacts.md)
 SOURCES   := $(wildcard softtrack_cli/*.py softtrack_cli/*/*.py)
 

@@ -56,3 +56,71 @@ def test_make_runs_the_pipeline_then_reruns_nothing(tmp_path):
     assert third.returncode == 0, third.stderr[-3000:]
     assert third.stdout.count("is up to date") >= 7, third.stdout
     assert content_hashes(out) == hashes
+
+
+def makefile_stage_rules() -> dict[str, tuple[set[str], set[str]]]:
+    """The Makefile's stage rules: stage -> (targets, prerequisites), each rule found by its
+    recipe ``$(SOFTTRACK) <stage> $(CONFIG) --out $(OUT)`` (``$(DESIGN)`` is the design search's
+    artifact when the config leaves the design free, nothing otherwise)."""
+    import re
+
+    lines = (REPO / "Makefile").read_text().splitlines()
+    rules = {}
+    for head, recipe in zip(lines, lines[1:]):
+        match = re.fullmatch(r"\t\$\(SOFTTRACK\) (\S+) \$\(CONFIG\) --out \$\(OUT\)", recipe)
+        if match is None:
+            continue
+        targets, _, prerequisites = head.partition(":")
+        rules[match[1]] = (set(targets.replace("&", "").split()), set(prerequisites.split()))
+    return rules
+
+
+def registry_mismatches(rules: dict[str, tuple[set[str], set[str]]]) -> list[str]:
+    """What the Makefile's stage rules get wrong against the stage registry: a stage of ``run``
+    (softtrack_cli/stage_list.py) without its rule or its artifact, or a rule that does not wait
+    for an artifact the stage may read under a bundled config (directly or through the rules
+    before it)."""
+    from softtrack_cli.config import load_config
+    from softtrack_cli.stage_list import ARTIFACT_FILES, PIPELINE
+    from softtrack_cli.stages import STAGES
+    from softtrack_cli.stages.design_choice import uses_tune
+
+    wrong = []
+    if set(rules) != set(PIPELINE):
+        wrong.append(f"the Makefile's stage rules are for {sorted(rules)}, the registry's run has {sorted(PIPELINE)}")
+    made_by = {}
+    for stage, (targets, _) in rules.items():
+        if f"$(OUT)/{ARTIFACT_FILES.get(stage)}" not in targets:
+            wrong.append(f"the rule of {stage} does not make {ARTIFACT_FILES.get(stage)}")
+        made_by.update({t: stage for t in targets})
+
+    def before(stage: str, design: str) -> set[str]:
+        out: set[str] = set()
+        for p in rules.get(stage, (set(), set()))[1]:
+            p = design if p == "$(DESIGN)" else p
+            if p in made_by and made_by[p] not in out:
+                out |= {made_by[p]} | before(made_by[p], design)
+        return out
+
+    for path in sorted((REPO / "configs").glob("*.yaml")):
+        config, _ = load_config(path)
+        design = f"$(OUT)/{ARTIFACT_FILES['tune']}" if uses_tune(config) else ""
+        for stage in PIPELINE:
+            missing = set(STAGES[stage].upstream(config)) - before(stage, design)
+            if missing:
+                wrong.append(f"{path.name}: the rule of {stage} does not wait for {sorted(missing)}")
+    return wrong
+
+
+def test_the_makefile_rules_follow_the_stage_registry():
+    assert sorted((REPO / "configs").glob("*.yaml"))
+    assert registry_mismatches(makefile_stage_rules()) == []
+
+
+def test_a_makefile_rule_that_misses_an_upstream_artifact_is_found():
+    """The check can fail: a simulate rule without bound.h5, or no export rule."""
+    rules = makefile_stage_rules()
+    targets, prerequisites = rules["simulate"]
+    broken = {**rules, "simulate": (targets, prerequisites - {"$(OUT)/bound.h5"})}
+    assert any("rule of simulate does not wait for ['bound']" in w for w in registry_mismatches(broken))
+    assert any("registry's run has" in w for w in registry_mismatches({k: v for k, v in rules.items() if k != "export"}))
