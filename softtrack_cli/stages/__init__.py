@@ -5,6 +5,14 @@ it reads, and a ``compute`` function. :func:`run_stage` does what every stage sh
 validate the config, locate the artifact folder, check the upstream artifacts (kind,
 schema, freshness, recursively), skip the work when the stage's own artifact is already up
 to date (unless ``--force``), and write the result atomically with its provenance.
+
+Layers: the stage modules (``*_stage.py``, ``synth_stages.py``; the registry
+:mod:`softtrack_cli.stage_list` names them) import no other stage module. What several
+stages share lives below them: this module, the setup modules beside them
+(:mod:`.scenario_setup`, :mod:`.nonlinear_setup`, :mod:`.mesh_setup`, :mod:`.design_choice`,
+:mod:`.other_models`, :mod:`.convergence_report`) and the artifact codecs
+(:mod:`softtrack_cli.codecs`), through which every stage reads what another wrote
+(tests/test_stage_layers.py).
 """
 
 from __future__ import annotations
@@ -213,10 +221,17 @@ STAGES: dict[str, Stage] = {}
 
 
 def _load_stages() -> None:
-    from . import (  # noqa: F401  (each registers itself, in pipeline order)
-        mesh_stage, assemble_stage, reduce_stage, bound_stage, tune_stage, synth_stages, certify_stage,
-        simulate_stage, convergence_stage, export_stage,
-    )
+    """Import the stage modules of the registry (:mod:`softtrack_cli.stage_list`), each of
+    which registers its stages; every stage listed there must then be registered."""
+    import importlib
+
+    from ..stage_list import STAGE_HELP, STAGE_MODULES
+
+    for module in STAGE_MODULES:
+        importlib.import_module(f"{__name__}.{module}")
+    missing = [name for name in STAGE_HELP if name not in STAGES]
+    if missing:
+        raise RuntimeError(f"stages {missing} are listed in softtrack_cli/stage_list.py but no module registers them")
 
 
 def register(stage: Stage) -> Stage:
