@@ -36,8 +36,9 @@ FLOORS: tuple[frozenset[str], ...] = tuple(frozenset(f) for f in (
     {"simulate"},
     {"bound"},
     {"tune"},
-    # files: the artifact store and its atomic writes, figures, the SOFA side
-    {"artifacts", "plots", "sofa"},
+    # files: the artifact store and its atomic writes, the domain objects' payloads, figures,
+    # the SOFA side
+    {"artifacts", "codecs", "plots", "sofa"},
     {"export"},
     {"config", "configdoc"},
     {"preflight", "check"},
@@ -49,18 +50,12 @@ FLOORS: tuple[frozenset[str], ...] = tuple(frozenset(f) for f in (
 #: The numerics: pure mathematics and mechanics on arrays.
 NUMERICS = ("mesh", "fem", "model", "reduction", "lmi", "simulate", "bound", "tune")
 #: Units the numerics never import (files, configs, stages, the terminal, the CLI).
-NOT_FOR_NUMERICS = frozenset({"artifacts", "config", "stages", "pipeline", "cli", "ui"})
+NOT_FOR_NUMERICS = frozenset({"artifacts", "codecs", "config", "stages", "pipeline", "cli", "ui"})
 #: Libraries the numerics never import.
 LIBRARIES_NOT_FOR_NUMERICS = frozenset({"h5py", "yaml", "typer", "rich"})
 
-#: Module circles tolerated for now, each as the set of its modules.
-KNOWN_CIRCLES: tuple[frozenset[str], ...] = (
-    # EXCEPTION, to be deleted: the three stage modules import each other (simulate_stage ->
-    # synth_stages -> tune_stage -> simulate_stage); the stages' own rework removes the
-    # circle, and this entry with it.
-    frozenset({"softtrack_cli.stages.simulate_stage", "softtrack_cli.stages.synth_stages",
-               "softtrack_cli.stages.tune_stage"}),
-)
+#: Module circles tolerated, each as the set of its modules: none.
+KNOWN_CIRCLES: tuple[frozenset[str], ...] = ()
 
 
 def _module_name(path: Path) -> str:
@@ -213,5 +208,5 @@ def test_the_reader_sees_what_python_imports():
     from a package is its module), and a circle of two is found, so the checks above can fail."""
     found = dict(_imports(PACKAGE / "fem" / "p2.py"))
     assert {"softtrack_cli.mesh.quadratic", "softtrack_cli.mesh.types"} <= set(found)
-    assert "softtrack_cli.stages.mesh_stage" in dict(_imports(PACKAGE / "stages" / "__init__.py"))
+    assert "softtrack_cli.stages.mesh_setup" in dict(_imports(PACKAGE / "stages" / "convergence_stage.py"))
     assert _circles({"fem": {"mesh"}, "mesh": {"fem"}, "errors": set()}) == [frozenset({"fem", "mesh"})]
