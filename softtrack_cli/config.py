@@ -26,11 +26,14 @@ from pydantic import (
     model_validator,
 )
 
+from . import defaults
 from .errors import ConfigError
 from .tune import space as tune_space
 from .units import LENGTH_UNITS, MASS_UNITS, POINT_AND_DIRECTION, TIME_UNITS, convert_to_si, is_si
 from .fem.elements import DEFAULT_ELEMENT
 from .mesh.budget import DEFAULT_MAX_NODES
+from .mesh.trunk import TrunkParams
+from .runtime import DEFAULT_ANTI_WINDUP, DEFAULT_BACK_CALCULATION_GAIN
 
 Vec3 = tuple[float, float, float]
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -58,15 +61,15 @@ class _Section(BaseModel):
 class TrunkGeometry(_Section):
     """The paper's trunk (method.md §1): a tapered cylinder along +z, base fixed at z = 0."""
 
-    length: PositiveFloat = Field(0.18, description="body length along z, m", json_schema_extra=LENGTH)
-    base_diameter: PositiveFloat = Field(0.025, description="diameter at the fixed base, m", json_schema_extra=LENGTH)
-    tip_diameter: PositiveFloat = Field(0.010, description="diameter at the free tip, m", json_schema_extra=LENGTH)
+    length: PositiveFloat = Field(TrunkParams.length, description="body length along z, m", json_schema_extra=LENGTH)
+    base_diameter: PositiveFloat = Field(TrunkParams.base_diameter, description="diameter at the fixed base, m", json_schema_extra=LENGTH)
+    tip_diameter: PositiveFloat = Field(TrunkParams.tip_diameter, description="diameter at the free tip, m", json_schema_extra=LENGTH)
     n_cables: int = Field(4, ge=1, le=16, description="cables, evenly spaced in angle")
     cable_radius_fraction: float = Field(
-        0.75, gt=0, lt=1, description="cable line radius as a fraction of the local radius"
+        TrunkParams.cable_radius_fraction, gt=0, lt=1, description="cable line radius as a fraction of the local radius"
     )
     cable_end_fraction: float = Field(
-        0.95, gt=0, le=1, description="where the cables end, as a fraction of the length"
+        TrunkParams.cable_length_fraction, gt=0, le=1, description="where the cables end, as a fraction of the length"
     )
     refinement: float = Field(
         1.0,
@@ -75,11 +78,11 @@ class TrunkGeometry(_Section):
         description="mesh resolution scale: radial and axial divisions times this factor; "
         "1 gives 1554 nodes (the paper's 1557), 4.4 about 100k",
     )
-    n_radial: int = Field(3, ge=1, le=200, description="rings per cross-section (before refinement)")
-    n_sectors: int = Field(6, ge=3, le=64, description="nodes on the first ring; ring j has n_sectors·j")
-    n_axial: int = Field(41, ge=1, le=5000, description="axial layers (before refinement)")
+    n_radial: int = Field(TrunkParams.n_radial, ge=1, le=200, description="rings per cross-section (before refinement)")
+    n_sectors: int = Field(TrunkParams.n_sectors, ge=3, le=64, description="nodes on the first ring; ring j has n_sectors·j")
+    n_axial: int = Field(TrunkParams.n_axial, ge=1, le=5000, description="axial layers (before refinement)")
     axial_grading: Literal["taper", "uniform"] = Field(
-        "taper", description="layer spacing follows the local radius (taper) or is even"
+        TrunkParams.axial_grading, description="layer spacing follows the local radius (taper) or is even"
     )
 
 
@@ -490,19 +493,19 @@ class ReduceSection(_Section):
     )
     coordinates: Literal["balanced", "as-is"] = Field("balanced", description="coordinates of x_r")
     outputs: Literal["all", "measured", "tracked"] = Field("all", description="outputs the reduction fits")
-    h2_rtol: float = Field(0.01, gt=0, lt=1, description="relative H2 error the auto order must meet")
-    dc_gain_rtol: float = Field(0.05, gt=0, lt=1, description="relative DC-gain singular value deviation allowed")
-    light_damping: float = Field(0.2, gt=0, lt=1, description="damping ratio below which a mode must be kept")
-    nyquist_factor: float = Field(1.5, gt=0, le=10, description="keep lightly damped modes up to this × Nyquist")
+    h2_rtol: float = Field(defaults.H2_TOL, gt=0, lt=1, description="relative H2 error the auto order must meet")
+    dc_gain_rtol: float = Field(defaults.DC_RTOL, gt=0, lt=1, description="relative DC-gain singular value deviation allowed")
+    light_damping: float = Field(defaults.DAMPING_THRESHOLD, gt=0, lt=1, description="damping ratio below which a mode must be kept")
+    nyquist_factor: float = Field(defaults.NYQUIST_FACTOR, gt=0, le=10, description="keep lightly damped modes up to this × Nyquist")
     mode_rtol: float = Field(
-        0.05, gt=0, lt=1, description="a reduced pole within this relative frequency counts as the mode"
+        defaults.POLE_RTOL, gt=0, lt=1, description="a reduced pole within this relative frequency counts as the mode"
     )
-    irka_tol: float = Field(1e-6, gt=0, lt=1, description="IRKA: relative shift change that ends the iteration")
-    irka_max_iter: int = Field(60, ge=1, le=1000, description="IRKA: iteration limit (the best iterate is kept)")
-    bt_adi_tol: float = Field(1e-10, ge=1e-14, le=1e-4, description="BT: low-rank ADI residual tolerance")
-    bt_adi_max_steps: int = Field(150, ge=1, le=2000, description="BT: ADI step limit")
+    irka_tol: float = Field(defaults.IRKA_SHIFT_TOL, gt=0, lt=1, description="IRKA: relative shift change that ends the iteration")
+    irka_max_iter: int = Field(defaults.IRKA_MAX_ITER, ge=1, le=1000, description="IRKA: iteration limit (the best iterate is kept)")
+    bt_adi_tol: float = Field(defaults.ADI_RESIDUAL_TOL, ge=1e-14, le=1e-4, description="BT: low-rank ADI residual tolerance")
+    bt_adi_max_steps: int = Field(defaults.ADI_MAX_STEPS, ge=1, le=2000, description="BT: ADI step limit")
     pod_seed: int = Field(0, ge=0, description="POD: seed of the snapshot inputs")
-    hinf_points: int = Field(60, ge=10, le=5000, description="frequency points of the H∞ sweep")
+    hinf_points: int = Field(defaults.HINF_POINTS, ge=10, le=5000, description="frequency points of the H∞ sweep")
     bode_points: int = Field(40, ge=5, le=2000, description="frequency points of the singular-value plot")
     prereduce: Literal["auto", "on", "off"] = Field(
         "auto",
@@ -510,9 +513,9 @@ class ReduceSection(_Section):
         "or when its own relative H2 error is ≤ 1e-9)",
     )
     prereduce_rtol: float = Field(
-        1e-12, ge=1e-16, le=1e-3, description="pre-reduction: POD singular values below this × the largest are dropped"
+        defaults.PREREDUCE_SV_RTOL, ge=1e-16, le=1e-3, description="pre-reduction: POD singular values below this × the largest are dropped"
     )
-    prereduce_max_basis: int = Field(600, ge=2, le=5000, description="pre-reduction: largest basis (n × k floats)")
+    prereduce_max_basis: int = Field(defaults.PREREDUCE_MAX_BASIS, ge=2, le=5000, description="pre-reduction: largest basis (n × k floats)")
 
     @field_validator("prereduce", mode="before")
     @classmethod
@@ -537,10 +540,10 @@ class PlantSection(_Section):
     generalised-α with substeps and a zero-order-hold input, sampled every ``assemble.h``."""
 
     substeps: int = Field(
-        20, ge=1, le=1000, description="integration substeps per control period (20: η within 10 % of its 40-substep value on the trunk)"
+        defaults.DEFAULT_SUBSTEPS, ge=1, le=1000, description="integration substeps per control period (20: η within 10 % of its 40-substep value on the trunk)"
     )
     rho_inf: float = Field(
-        0.8, ge=0, le=1, description="generalised-α spectral radius at infinity (1 = trapezoidal, no dissipation)"
+        defaults.DEFAULT_RHO_INF, ge=0, le=1, description="generalised-α spectral radius at infinity (1 = trapezoidal, no dissipation)"
     )
 
 
@@ -556,11 +559,11 @@ class BoundSection(_Section):
     )
     duration: PositiveFloat = Field(10.0, description="length of each trajectory, s")
     corners: bool = Field(True, description="include steps to the corners of the tension box")
-    max_corners: int = Field(64, ge=2, le=4096, description="corners used when 2^m is larger")
-    n_random: int = Field(32, ge=0, le=10000, description="random piecewise-constant trajectories")
-    hold_time: PositiveFloat = Field(0.5, description="hold time of the random tensions, s")
-    n_chirp: int = Field(16, ge=0, le=10000, description="sinusoidal sweeps")
-    f_min: PositiveFloat = Field(0.2, description="lowest chirp frequency, Hz")
+    max_corners: int = Field(defaults.DEFAULT_MAX_CORNERS, ge=2, le=4096, description="corners used when 2^m is larger")
+    n_random: int = Field(defaults.DEFAULT_N_RANDOM, ge=0, le=10000, description="random piecewise-constant trajectories")
+    hold_time: PositiveFloat = Field(defaults.DEFAULT_HOLD_TIME, description="hold time of the random tensions, s")
+    n_chirp: int = Field(defaults.DEFAULT_N_CHIRP, ge=0, le=10000, description="sinusoidal sweeps")
+    f_min: PositiveFloat = Field(defaults.DEFAULT_F_MIN, description="lowest chirp frequency, Hz")
     f_max: PositiveFloat | None = Field(None, description="highest chirp frequency, Hz (default: Nyquist)")
     seed: int = Field(0, ge=0, description="seed of the random excitations")
     level_margin: float = Field(
@@ -596,14 +599,14 @@ class ObserverSection(_Section):
     """Stage ``synth-observer``: the unknown-input PI observer by LMI (29), method.md §5."""
 
     decay_rate: float | Literal["search"] = Field(
-        0.15, description="α_o in (0, 1): ρ(A_o − K_o C_o) < √(1 − α_o); 'search' bisects for the largest"
+        defaults.OBSERVER_DECAY_RATE, description="α_o in (0, 1): ρ(A_o − K_o C_o) < √(1 − α_o); 'search' bisects for the largest"
     )
     search_backoff: float = Field(0.8, gt=0, le=1, description="with 'search': use this fraction of the largest α_o")
     disturbance_order: int = Field(0, ge=0, le=4, description="q_d: integrators modelling d_u, minus one (0: PI observer)")
-    gain_bound: PositiveFloat = Field(10.0, description="κ of the gain bound K̃ᵀP⁻¹K̃ ≺ κ I (the authors' toolbox: 10)")
-    gain_tie_break: float = Field(1e-2, ge=0, description="weight on ‖K̃_o‖ that picks a moderate gain among the optima")
-    dc_gain_rcond_tol: float = Field(1e-4, gt=0, lt=1, description="detectability: smallest/largest DC-gain singular value")
-    margin: float = Field(1e-6, gt=0, lt=1, description="strict LMI margin δ (≺ −δ I)")
+    gain_bound: PositiveFloat = Field(defaults.OBSERVER_GAIN_BOUND, description="κ of the gain bound K̃ᵀP⁻¹K̃ ≺ κ I (the authors' toolbox: 10)")
+    gain_tie_break: float = Field(defaults.GAIN_TIE_BREAK, ge=0, description="weight on ‖K̃_o‖ that picks a moderate gain among the optima")
+    dc_gain_rcond_tol: float = Field(defaults.DC_GAIN_RCOND_TOL, gt=0, lt=1, description="detectability: smallest/largest DC-gain singular value")
+    margin: float = Field(defaults.OBSERVER_LMI_MARGIN, gt=0, lt=1, description="strict LMI margin δ (≺ −δ I)")
     solver: ControllerSolver = Field(
         "auto", description="SDP solver of (29): 'auto' picks one through cvxpy by LMI size (sdp.pick_solver); "
         "'structured': CVXOPT with the Kronecker Schur complement (lmi/structured.py), faster at small α_o")
@@ -645,8 +648,8 @@ class ControllerSection(_Section):
     )
     pole_choice: Literal["slowest", "fastest"] = Field("slowest", description="decoupled: which reduced poles set the lags")
     reference_pole_factor: PositiveFloat = Field(1.5, description="decoupled: lag poles at this × the reduced poles' real parts")
-    decay_rate: float = Field(0.05, ge=0, lt=1, description="α_c: ρ(A_c − B̄K_c) < √(1 − α_c)")
-    gain_bound: PositiveFloat = Field(100.0, description="κ_c: ‖B_r K_c‖ < √κ_c in B_r-orthonormal coordinates")
+    decay_rate: float = Field(defaults.CONTROLLER_DECAY_RATE, ge=0, lt=1, description="α_c: ρ(A_c − B̄K_c) < √(1 − α_c)")
+    gain_bound: PositiveFloat = Field(defaults.CONTROLLER_GAIN_BOUND, description="κ_c: ‖B_r K_c‖ < √κ_c in B_r-orthonormal coordinates")
     effort_penalty: float = Field(0.0, ge=0, description="ρ_u: control-effort rows in the performance output")
     uncertainty: Literal["complement", "full"] = Field("complement", description="ε through B_r⊥ (paper) or the whole ρ")
     objective_weights: ObjectiveWeights = ObjectiveWeights()
@@ -657,10 +660,10 @@ class ControllerSection(_Section):
         False, description="decoupled/plant: u_ff = N s* with B_r N = B_r* (beyond the paper); the model-following law always has its feedforward"
     )
     condition_bound: float = Field(
-        1e4, gt=1, le=1e8,
+        defaults.CONDITION_BOUND, gt=1, le=1e8,
         description="x̄ of t I ⪯ X_t ⪯ x̄ t I: the optimum of (33') is not attained without it and sits on it (lmi/controller.py)",
     )
-    margin: float = Field(1e-6, gt=0, lt=1, description="strict LMI margin")
+    margin: float = Field(defaults.CONTROLLER_LMI_MARGIN, gt=0, lt=1, description="strict LMI margin")
     solver: ControllerSolver = Field(
         "auto",
         description="SDP solver of (33''): 'auto' = 'structured' (CVXOPT with the Kronecker Schur complement, lmi/structured.py; cvxpy's path if it fails), or one through cvxpy",
@@ -713,7 +716,7 @@ class CertifySection(_Section):
     the full-order spectral radii, on the model and on other models of the same robot."""
 
     alpha: float | None = Field(None, gt=0, lt=1, description="fix α of (35); default: searched over (0, 1 − ρ(G)²)")
-    alpha_tol: float = Field(1e-3, gt=0, lt=1, description="α search tolerance, relative to 1 − ρ(G)²")
+    alpha_tol: float = Field(defaults.ALPHA_TOL, gt=0, lt=1, description="α search tolerance, relative to 1 − ρ(G)²")
     normalisation: Literal["tight", "paper"] = Field(
         "tight", description="verdict on TᵀPT ⪰ diag(I_r, 0) (tight, default) or the paper's λ_min(TᵀPT)"
     )
@@ -723,13 +726,13 @@ class CertifySection(_Section):
     solver: Literal["stein", "clarabel", "scs", "cvxopt"] = Field(
         "stein", description="(35) for fixed α through Stein equations (default), or an SDP solver"
     )
-    margin: float = Field(1e-11, ge=0, le=1e-4, description="margin of the rigorous re-check, per row after exact scaling")
+    margin: float = Field(defaults.VERIFY_MARGIN_REL, ge=0, le=1e-4, description="margin of the rigorous re-check, per row after exact scaling")
     s_bar: float | None = Field(
         None, ge=0, description="largest reference ‖s*‖, m; default: from the simulate scenarios", json_schema_extra=LENGTH
     )
     with_l1: bool = Field(True, description="also report the ℓ1 impulse-response bound (a start at rest)")
     arpack_k: int = Field(6, ge=1, le=50, description="eigenvalues sought by ARPACK")
-    arpack_tol: float = Field(1e-8, gt=0, lt=1e-2, description="ARPACK tolerance")
+    arpack_tol: float = Field(defaults.ARPACK_TOL, gt=0, lt=1e-2, description="ARPACK tolerance")
     spectral_method: Literal["auto", "modal", "arpack"] = Field(
         "auto",
         description="the robot's closed loop: the exact zero-order-hold modal plant, every eigenvalue (model/modal_plant.py; "
@@ -860,7 +863,7 @@ class BeyondSpec(_Section):
     """A target beyond the linear workspace (Fig. 10, 11)."""
 
     direction: Vec3 = Field((1.0, 0.0, 0.0), description="direction of the target from rest")
-    factor: float = Field(1.5, gt=1, description="target distance as a multiple of the reachable one")
+    factor: float = Field(defaults.BEYOND_FACTOR, gt=1, description="target distance as a multiple of the reachable one")
     hold: PositiveFloat = Field(3.0, description="s")
 
 
@@ -1015,9 +1018,9 @@ class SimulateSection(_Section):
     fast: bool = Field(
         True, description="run the same plant from rest by convolution with its sampled impulse responses (exact to impulse_tol)"
     )
-    impulse_tol: float = Field(1e-9, gt=0, le=1e-3, description="relative energy where the impulse responses are cut")
-    anti_windup: Literal["back-calculation", "conditional", "none"] = Field("back-calculation", description="integrator anti-windup")
-    back_calculation_gain: float = Field(1.0, gt=0, lt=2, description="1 removes the saturated part in one sample")
+    impulse_tol: float = Field(defaults.IMPULSE_TOL, gt=0, le=1e-3, description="relative energy where the impulse responses are cut")
+    anti_windup: Literal["back-calculation", "conditional", "none"] = Field(DEFAULT_ANTI_WINDUP, description="integrator anti-windup")
+    back_calculation_gain: float = Field(DEFAULT_BACK_CALCULATION_GAIN, gt=0, lt=2, description="1 removes the saturated part in one sample")
     feedforward: bool | None = Field(
         None, description="apply u_ff = N s*; null: as designed (always for the model-following law)"
     )

@@ -32,12 +32,10 @@ from itertools import product
 
 import numpy as np
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import DEFAULT_F_MIN, DEFAULT_HOLD_TIME, DEFAULT_MAX_CORNERS, DEFAULT_N_CHIRP, DEFAULT_N_RANDOM
 from ..fem.types import TensionLimits
 from ..simulate.plant import ParameterError
-
-#: At most this many corners are simulated by default: all 2^m corners up to m = 6 cables;
-#: beyond, a deterministic subset (see :func:`box_corners`).
-DEFAULT_MAX_CORNERS: int = 64
 
 #: Relative slack when checking that the box contains the pretension and that samples stay
 #: inside it (tensions are O(1–100) N; this absorbs only rounding of λ0 + u − λ0).
@@ -45,9 +43,6 @@ BOX_RTOL: float = 1e-12
 
 #: Fraction of the duration a corner step is held before it is released to the pretension.
 CORNER_HOLD_FRACTION: float = 0.5
-
-#: Default lowest chirp frequency, Hz: below the first bending mode of the trunk (4 Hz).
-DEFAULT_F_MIN: float = 0.2
 
 __all__ = [
     "ParameterError",
@@ -370,9 +365,9 @@ def workspace_inputs(
     *,
     corners: bool = True,
     max_corners: int = DEFAULT_MAX_CORNERS,
-    n_random: int = 32,
-    hold_time: float = 0.5,
-    n_chirp: int = 16,
+    n_random: int = DEFAULT_N_RANDOM,
+    hold_time: float = DEFAULT_HOLD_TIME,
+    n_chirp: int = DEFAULT_N_CHIRP,
     f_min: float = DEFAULT_F_MIN,
     f_max: float | None = None,
     seed: int = 0,

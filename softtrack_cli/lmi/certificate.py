@@ -81,6 +81,8 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import minimize_scalar
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import ALPHA_TOL, VERIFY_MARGIN_REL
 from ..errors import InputError, NumericalError
 from .loop import LoopDesign
 from .observer import orthonormal_complement
@@ -89,9 +91,6 @@ from .verify import Bounded, LMICheck, check_lmi, one_minus
 # ----------------------------------------------------------------------------------------
 # Tolerances, each with its reason
 # ----------------------------------------------------------------------------------------
-#: Default tolerance of the golden-section search on α, relative to α_max = 1 − ρ(G)²: the
-#: radius is flat near its minimum (a 1e-3 change of α moves it by ~1e-6 relative).
-ALPHA_TOL = 1e-3
 #: The α search stays in ``(0, (1 − this) α_max]``. When the slowest mode of G is not excited
 #: by ε or s*, the radius keeps falling as α → α_max while P = Q⁻¹ becomes singular there
 #: (measured on the trunk: α/α_max = 0.9996, cond(P) = 3e6, and the rounding radius of the
@@ -118,11 +117,6 @@ ALPHA_CANDIDATE_SPACING = 0.02
 #: ~n u ‖Q‖ (measured on the trunk: 6e-9, since ``C_x`` adds the large e_t and x_r* blocks
 #: of Q that cancel), and stays far below any radius that matters.
 NORMALISATION_SLACK = 1e-7
-#: Default margin of the (35) re-check, relative to each row: the matrix is scaled exactly by
-#: powers of two to unit-size diagonal (:func:`_row_scaled`) and proved ``≺ −margin·I``.
-#: 1e-10 is above Rump's rounding shift (≈ n²u/2 ≈ 3e-13 at n = 72) and the assembly error
-#: radius, and below what the strictness slack makes (measured: 1e-8 to 1e-6).
-VERIFY_MARGIN_REL = 1e-11
 #: Bounds of θ = γη² (normalised) in the inner minimisation: keeps γ and ω finite.
 THETA_EDGE = 1e-9
 #: Absolute tolerance on θ of the inner (convex) minimisation.

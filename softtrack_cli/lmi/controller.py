@@ -99,6 +99,13 @@ from typing import Callable
 
 import numpy as np
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import (
+    CONTROLLER_DECAY_RATE as DECAY_RATE,
+    CONTROLLER_GAIN_BOUND as GAIN_BOUND,
+    CONTROLLER_LMI_MARGIN as LMI_MARGIN,
+    CONDITION_BOUND,
+)
 from ..errors import DesignImpossibleError, InputError, NumericalError
 from ..reduction.types import ReducedModel
 from . import sdp
@@ -106,33 +113,10 @@ from .observer import orthonormal_complement
 from .reference import ReferenceModel
 from .verify import Bounded, LMICheck, bounded_block, check_lmi, one_minus
 
-#: Default decay rate α_c of (33'): V decays at least like 0.95^k and the state like
-#: ρ^k < 0.975^k (time constant 40 samples, 1.6 s at h = 0.04 s), so a disturbance is
-#: forgotten within a few seconds whatever the weights. Without it (33') returned ρ = 0.99998
-#: (method.md §6); more is often infeasible because the reference model's modes cannot be
-#: moved (they need ρ(A_r*)² < 1 − α_c) and lightly damped plant modes need large gains.
-DECAY_RATE = 0.05
-#: Default gain-bound constant κ_c: with ``X_t ⪰ I`` it gives ``‖B_r K_c‖₂ < 10``: the
-#: feedback may change the reduced state by at most 10 times its size per sample, which
-#: excludes only the huge gains an unbounded optimum tends to. The observer's κ = 10
-#: (‖B_r K_c‖ < 3.2) made (33') infeasible at α_c = 0.05 on a 4-input r = 12 test chain
-#: that needs ‖B_r K_c‖ ≈ 5.
-GAIN_BOUND = 100.0
-#: Default strict margin δ of the LMIs (``≺ −δ I``).
-LMI_MARGIN = 1e-6
 #: Margins tried in turn, as multiples of the margin asked for, when a solution fails its
 #: float64 re-check: the solver meets a margin only to its own (relative) tolerance, which on
 #: a badly scaled LMI (entries of X_t up to 1e3) can exceed 1e-6.
 MARGIN_RETRY_FACTORS = (1.0, 10.0, 100.0)
-#: Bound x̄ on the condition number of X_t (``X_t ⪯ x̄ t I``): without it the optimum is not
-#: attained (module docstring). It is active at the optimum: on the beam, CVXOPT's optimum of
-#: Σ μβ lies at cond X_t = x̄ for x̄ = 1e4 and 1e5 alike, and the squared gains keep falling
-#: with x̄ (1e5: a 4.6× lower objective than 1e4, but a loop at ρ = 0.950 instead of 0.892
-#: and ‖K_c‖ 133 instead of 1.9e3, which had not settled its tip error in the beam's
-#: point-to-point scenario). 1e4 keeps the loop as fast as its reference model allows and the
-#: LMI well conditioned. Clarabel stops before reaching the bound (cond 6e3 on the beam, at
-#: an objective 2.7× CVXOPT's): its "optimal" on this LMI is its own tolerance, not the optimum.
-CONDITION_BOUND = 1e4
 #: Default objective weights of (33') (module docstring for why all 1).
 OBJECTIVE_WEIGHTS: dict[str, float] = {"beta": 1.0, "gamma": 1.0, "omega": 1.0, "mu": 1.0}
 #: β_t of the literal (33), fixed so that its ``−β_t diag(X_1, I)`` block is linear (the

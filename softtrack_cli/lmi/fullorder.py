@@ -40,6 +40,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import ARPACK_TOL
 from ..errors import InputError, NumericalError
 from ..model.descriptor import DiscreteSystem
 from ..simulate.plant import AccuratePlant
@@ -50,9 +52,6 @@ from .loop import LoopDesign
 N_EIGENVALUES = 6
 #: Arnoldi basis size: 4k + 1 converged in tens of restarts on the trunk (2n ≈ 9100).
 NCV_FACTOR = 4
-#: Relative accuracy asked of the Ritz values: 1e-8 makes a verdict "ρ < 1" reliable for any
-#: loop with a margin above 1e-6.
-ARPACK_TOL = 1e-8
 #: Matrix-vector products allowed per eigenvalue asked (ARPACK's ``maxiter`` counts restarts;
 #: ``eigs`` is given ``maxiter = MAXITER`` restarts).
 MAXITER = 3000

@@ -30,38 +30,28 @@ from typing import Callable
 import numpy as np
 import scipy.linalg as sla
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import (
+    OBSERVER_LMI_MARGIN as LMI_MARGIN,
+    OBSERVER_GAIN_BOUND as GAIN_BOUND,
+    GAIN_TIE_BREAK,
+    OBSERVER_DECAY_RATE as DECAY_RATE,
+    DC_GAIN_RCOND_TOL,
+)
 from ..errors import DesignImpossibleError, InputError, NumericalError
 from ..reduction.types import ReducedModel
 from . import sdp
 from .verify import Bounded, LMICheck, bounded_block, check_lmi, one_minus
 
-#: Default strict margin δ of every observer LMI (``≺ −δ I``); with ``P'_o ⪰ I`` the LMI's
-#: entries are O(1) or larger, so 1e-6 is far above Clarabel's 1e-8 accuracy yet negligible
-#: for the design.
-LMI_MARGIN = 1e-6
 #: Margins tried in turn, as multiples of the margin asked for, when a solution fails its
 #: float64 re-check (the solver meets a margin only to its own relative tolerance).
 MARGIN_RETRY_FACTORS = (1.0, 10.0, 100.0)
-#: Default gain-bound constant κ of ``[[−κ P_o, K̃_o], [K̃_oᵀ, −I]] ≺ 0`` (the authors'
-#: toolbox value, method.md §5): ``K_o'ᵀ P'_o K_o' ≺ κ I``, so ``‖K'_o‖ < √κ``.
-GAIN_BOUND = 10.0
-#: Default weight of the tie-breaker ``‖K̃'_o‖_F`` beside ``γ_o`` in the objective. The optimum
-#: of ``γ_o`` alone is degenerate (``γ_o ≥ 1`` is reached by a whole family of gains, up to
-#: huge ones); this weight picks a small gain from that family at a few % more ``γ_o``.
-GAIN_TIE_BREAK = 1e-2
-#: Default decay rate α_o of (29), the authors' toolbox value (method.md §5): the observer
-#: error then decays at least like 0.92^k, faster than the controller's default α_c = 0.05.
-DECAY_RATE = 0.15
 #: Default backing-off factor when α_o is searched: α_o = factor · (largest feasible α_o).
 #: At the largest α_o the LMI is on its boundary and γ_o is large; backing off leaves room to
 #: make γ_o small.
 ALPHA_BACKOFF = 0.8
 #: Absolute tolerance of the bisection on α_o.
 ALPHA_BISECTION_TOL = 1e-3
-#: Smallest acceptable ratio σ_min/σ_max of the DC gain C_m (I − A_r)⁻¹ B_r (method.md §5:
-#: judge rank by conditioning). Below it the weakest unknown-input direction would be
-#: reconstructed with a gain 10⁴ times that of the strongest: noise, not estimation.
-DC_GAIN_RCOND_TOL = 1e-4
 #: A mode λ of A_o is unobservable when σ_min/σ_max of [A_o − λI; C_o/‖C_o‖] is below this
 #: (PBH test by conditioning; rounding in the reduced matrices is at the 1e-12 level).
 PBH_RCOND_TOL = 1e-8

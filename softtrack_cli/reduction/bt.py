@@ -61,15 +61,9 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import ADI_RESIDUAL_TOL, ADI_MAX_STEPS
 from ..errors import ConfigError, DesignImpossibleError, NumericalError
-
-#: Relative ADI residual ``‖WᵀW‖₂ / ‖B̃ᵀB̃‖₂`` at which LR-ADI stops: HSVs below about
-#: this fraction of the largest are not resolved, which is far below any useful order.
-ADI_RESIDUAL_TOL: float = 1e-10
-
-#: Maximum number of ADI steps (each one sparse shifted factorisation and solve); a
-#: complex pair counts as one step because its double step needs one solve.
-ADI_MAX_STEPS: int = 150
 
 #: Block Krylov steps of ``A`` (from ``B``) whose span gives the initial projection shifts.
 INITIAL_KRYLOV_BLOCKS: int = 8

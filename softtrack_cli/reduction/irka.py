@@ -36,18 +36,13 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import linear_sum_assignment
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import IRKA_SHIFT_TOL, IRKA_MAX_ITER
 from ..errors import InputError, NumericalError
 from ..model.descriptor import DiscreteSystem
 from .norms import IMPULSE_TAIL_RTOL, ImpulseResponse, h2_error, impulse_response
 from .projection import project_backward_euler, reduced_outputs, spectral_radius
 from .types import ReducedModel
-
-#: Default stopping tolerance on the relative shift change max_i |σ_i⁺ − σ_i|/|σ_i|
-#: (the trunk run oscillated at 2e-4 at r = 4, 6; converged runs reach 1e-8 quickly).
-IRKA_SHIFT_TOL: float = 1e-6
-
-#: Default iteration cap (the trunk run at r = 8 converged in well under 30).
-IRKA_MAX_ITER: int = 60
 
 #: Modes computed for the initial shifts: this many times r (the best r/2 by modal H2 norm
 #: among them are used, so that uncontrollable or unobservable low modes are skipped).

@@ -31,6 +31,8 @@ from typing import Callable, Sequence
 import numpy as np
 import scipy.linalg as sla
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import HINF_POINTS
 from ..errors import InputError
 from ..model.descriptor import DiscreteSystem
 from .projection import reduced_outputs, spectral_radius
@@ -50,8 +52,6 @@ IMPULSE_MAX_STEPS: int = 20000
 #: the slowest lightly damped mode at a few samples per period).
 IMPULSE_WINDOW: int = 10
 
-#: Default frequency points of the H∞ sweep (log-spaced up to Nyquist) and refinement rounds.
-HINF_POINTS: int = 60
 HINF_REFINE_ROUNDS: int = 3
 HINF_REFINE_POINTS: int = 8
 

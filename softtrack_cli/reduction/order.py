@@ -33,29 +33,14 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import DC_RTOL, H2_TOL, DAMPING_THRESHOLD, NYQUIST_FACTOR, POLE_RTOL
 from ..errors import DesignImpossibleError, InputError, NumericalError
 from ..model.descriptor import DiscreteSystem
 from .irka import lowest_modes
 from .norms import ImpulseResponse, dc_gain, h2_error, impulse_response, reduced_dc_gain
 from .projection import reduced_outputs
 from .types import ReducedModel
-
-#: Default relative tolerance on each DC-gain singular value (the failure it guards against
-#: is a singular value off by orders of magnitude: 1e-5 instead of 0.043).
-DC_RTOL: float = 0.05
-
-#: Default tolerance on the relative H2 error (56).
-H2_TOL: float = 0.01
-
-#: Default damping-ratio threshold of a "lightly damped" mode (above the 7 % of the trunk's
-#: Rayleigh damping at its first two bending modes and its ~8.5 % at 1.5x Nyquist).
-DAMPING_THRESHOLD: float = 0.1
-
-#: Default factor on the Nyquist frequency up to which lightly damped modes must be kept.
-NYQUIST_FACTOR: float = 1.5
-
-#: Default relative distance between a mode's pole and a reduced pole that "contains" it.
-POLE_RTOL: float = 0.05
 
 #: Default visibility threshold (modal peak gain relative to the largest).
 VISIBILITY_TOL: float = 1e-3

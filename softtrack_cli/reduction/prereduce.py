@@ -47,19 +47,11 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import PREREDUCE_SV_RTOL, PREREDUCE_MAX_BASIS
 from ..errors import InputError, NumericalError
 from ..model.descriptor import DescriptorModel, DiscreteSystem
 from .norms import H2Error, ImpulseResponse, h2_errors
-
-#: POD singular values (mass inner product) below this fraction of the largest are dropped.
-#: Default trunk (240 snapshots): 22 of them are above it, the rest fall to the 1e-16 rounding
-#: floor; the pre-reduced model's H2 error is 8.5e-12 for any rtol ≤ 1e-10 (the resolution of
-#: the impulse-response H2 computation itself), 3.4e-7 at 1e-6.
-PREREDUCE_SV_RTOL: float = 1e-12
-
-#: Cap on the pre-reduction basis size k (an n × k dense block; at the 590k-state trunk,
-#: n = 295k, 600 columns are 1.4 GB; the small model's shifted factorisations are dense k × k).
-PREREDUCE_MAX_BASIS: int = 600
 
 #: ``prereduce: auto`` turns the pre-reduction on from this many states 2n: the full-size
 #: complex shifted factorisations of IRKA/BT cost 0.1 s each at 9k states but exceed 14 GB at

@@ -71,6 +71,8 @@ from typing import Callable, Protocol
 import numpy as np
 import scipy.sparse as sp
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import IMPULSE_TOL
 from ..errors import ConfigError, InputError
 from ..fem.types import MechanicalModel, TensionLimits
 from ..lmi.loop import LoopDesign
@@ -97,12 +99,6 @@ TRACKED_FROM_MEASURED_RTOL = 1e-9
 
 #: Progress is reported every this many samples.
 PROGRESS_EVERY = 25
-
-#: Default truncation of :class:`ImpulseResponsePlant`: the energy of the impulse responses
-#: has fallen to (1e-9)² of its peak, so the neglected tail is ~1e-9 of the peak response
-#: (far below the 0.1 mm = 1e-2 relative accuracy tracking is judged at, and below the
-#: truncation error of the integrator itself).
-IMPULSE_TOL = 1e-9
 
 #: Default longest impulse response, in periods (200 s at 25 Hz): a 1 % damped 1 Hz mode
 #: decays to 1e-9 in 330 s, beyond this; such a plant is refused, not truncated.

@@ -94,17 +94,10 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import DEFAULT_RHO_INF, DEFAULT_SUBSTEPS
 from ..errors import ConfigError, InputError
 from ..model.linsolve import Factor, factorize
-
-#: Default spectral radius at infinity ρ∞: 0.8 damps the stiff FEM modes to about
-#: 0.8^10 ≈ 0.11 per control period with 10 substeps, while the damping ratio of the modes
-#: below the Nyquist frequency stays within 2 % of the continuous one (tests/test_plant.py).
-DEFAULT_RHO_INF: float = 0.8
-
-#: Default substeps per control period: with h = 0.04 s, Δt = 4 ms puts a 12 Hz mode at
-#: ωΔt ≈ 0.3, where the generalised-α decay-rate error is about 1.5 % (method.md §8 used 10).
-DEFAULT_SUBSTEPS: int = 10
 
 #: Relative symmetry tolerance for M, D, K (they must be symmetric for the SPD factorisation
 #: of S_α; assembly gives exact symmetry up to summation-order rounding).

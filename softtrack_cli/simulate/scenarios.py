@@ -36,6 +36,8 @@ from typing import Callable, Sequence
 import numpy as np
 import scipy.sparse as sp
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import BEYOND_FACTOR
 from ..errors import InputError
 from ..fem.types import MechanicalModel
 from ..lmi.loop import LoopDesign
@@ -58,9 +60,6 @@ UNIT_DC_GAIN_TOL = 1e-8
 #: Tolerance of the bounded least-squares inverse (scipy ``lsq_linear``): far below the
 #: 0.1 mm the tracking is judged at, relative to the gains (m/N).
 LSQ_TOL = 1e-12
-
-#: Default factor beyond the static linear workspace of :func:`beyond_workspace`.
-BEYOND_FACTOR = 1.5
 
 
 @dataclass(frozen=True)
