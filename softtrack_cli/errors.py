@@ -25,6 +25,38 @@ class InputError(SofttrackError):
     exit_code = 2
 
 
+class ParameterError(SofttrackError):
+    """A library function got an invalid value for one of its parameters (exit 2).
+
+    Raised by the numerics, which know their own parameters and nothing of the config:
+    ``name`` is the parameter exactly as in the function's signature (``"element_size"``,
+    ``"rho_inf"``, ``"solver"``, ...) and ``message`` says what is wrong with the value
+    (``"must be > 0, got -1"``). A stage maps ``name`` to the config key it came from
+    (:func:`softtrack_cli.stages.parameters.parameter_keys`), so that the user reads
+    ``[mesh -> surface -> element_size] must be > 0, got -1``; unmapped, the error reads
+    ``element_size: must be > 0, got -1``.
+
+    It is not a :class:`ValueError`: a stage's ``except ValueError`` around one call must not
+    relabel a parameter error from deeper down (a sparse backend, a solver) with its own key.
+    """
+
+    exit_code = 2
+
+    def __init__(self, name: str, message: str) -> None:
+        super().__init__(f"{name}: {message}")
+        self.name = name
+        self.message = message
+
+    @property
+    def parameter(self) -> str:
+        """The parameter's name (the same as :attr:`name`)."""
+        return self.name
+
+    def at(self, key: str) -> "ConfigError":
+        """The same error located at a config key path (``mesh -> surface -> element_size``)."""
+        return ConfigError(f"[{key}] {self.message}")
+
+
 class ArtifactError(SofttrackError):
     """An artifact is missing, truncated, of the wrong stage or schema, or stale (exit 2)."""
 

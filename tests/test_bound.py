@@ -362,7 +362,9 @@ def test_bad_sampling_parameters_name_the_parameter(call, parameter):
         call()
     assert err.value.parameter == parameter
     assert str(err.value).startswith(parameter + ":")
-    assert isinstance(err.value, ConfigError) and isinstance(err.value, ValueError)
+    # an input error (exit 2) that names the library's parameter, not a config key: the stage
+    # maps it to one (test_cli.py::test_a_numerics_parameter_error_names_its_config_key)
+    assert err.value.exit_code == 2 and not isinstance(err.value, ConfigError) and " -> " not in str(err.value)
 
 
 # -- the tip workspace -----------------------------------------------------------------

@@ -9,7 +9,7 @@ import pytest
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from softtrack_cli.errors import ConfigError, DesignImpossibleError
+from softtrack_cli.errors import DesignImpossibleError, ParameterError
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
 from softtrack_cli.reduction import bt
 
@@ -228,12 +228,11 @@ def test_zoh_design_and_info(system):
 
 
 def test_bad_parameters_are_refused(system):
-    with pytest.raises(ConfigError):
-        bt.balanced_bases(system, 0)
-    with pytest.raises(ConfigError):
-        bt.balanced_bases(system, 2, gramians="exact")
-    with pytest.raises(ConfigError):
-        bt.balanced_bases(system, 2, output=np.ones((1, 3)))
+    for name, args, kwargs in (("order", (0,), {}), ("gramians", (2,), {"gramians": "exact"}),
+                               ("output", (2,), {"output": np.ones((1, 3))})):
+        with pytest.raises(ParameterError) as err:
+            bt.balanced_bases(system, *args, **kwargs)
+        assert err.value.name == name
 
 
 def test_progress_is_reported(system):

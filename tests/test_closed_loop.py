@@ -18,7 +18,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from softtrack_cli.errors import ConfigError, InputError, NumericalError
+from softtrack_cli.errors import InputError, NumericalError, ParameterError
 from softtrack_cli.fem.build import build_mechanical_model
 from softtrack_cli.fem.modal import rayleigh_for_modes
 from softtrack_cli.lmi.certificate import certify_iss, loop_design
@@ -431,8 +431,9 @@ def test_point_load_is_the_marker_rows_transposed():
 
 def test_open_loop_and_options_are_checked(loop, plant, limits):
     design = loop[3]
-    with pytest.raises(ConfigError, match="feedforward"):
+    with pytest.raises(ParameterError, match="no feedforward matrix") as err:
         simulate_closed_loop(design, plant, np.zeros((3, 2)), limits, feedforward=True)
+    assert err.value.name == "feedforward"
     with pytest.raises(InputError, match="anti_windup"):
         simulate_closed_loop(design, plant, np.zeros((3, 2)), limits, anti_windup="clamp")
     with pytest.raises(InputError, match="s_star"):

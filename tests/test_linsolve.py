@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from softtrack_cli.errors import ConfigError, NumericalError
+from softtrack_cli.errors import NumericalError, ParameterError
 from softtrack_cli.fem.build import build_mechanical_model
 from softtrack_cli.mesh.box import beam_body
 from softtrack_cli.model import linsolve
@@ -130,7 +130,7 @@ def test_auto_prefers_the_first_installed_cholesky(monkeypatch):
     monkeypatch.setitem(linsolve._INSTALLED, "cholmod", False)
     monkeypatch.setitem(linsolve._INSTALLED, "cvxopt", False)
     assert factorize(_spd(), spd=True).backend == "splu"  # the fallback
-    with pytest.raises(ValueError, match="unknown sparse backend"):
+    with pytest.raises(ParameterError, match="unknown sparse backend"):
         factorize(_spd(), backend="umfpack")
 
 
@@ -145,13 +145,13 @@ def test_the_environment_variable_chooses_what_auto_uses(monkeypatch, backend):
     assert factorize(_spd(), spd=True, backend="splu").backend == "splu"
 
 
-def test_a_wrong_environment_variable_is_a_config_error(monkeypatch):
+def test_a_wrong_environment_variable_is_a_parameter_error(monkeypatch):
     monkeypatch.setenv(BACKEND_VARIABLE, "pardiso")
-    with pytest.raises(ConfigError, match=f"{BACKEND_VARIABLE}='pardiso'.*unknown"):
+    with pytest.raises(ParameterError, match=f"{BACKEND_VARIABLE}='pardiso'.*unknown"):
         factorize(_spd(), spd=True)
     monkeypatch.setenv(BACKEND_VARIABLE, "cholmod")
     monkeypatch.setitem(linsolve._INSTALLED, "cholmod", False)
-    with pytest.raises(ConfigError, match=r"not installed.*softtrack\[fast\]"):
+    with pytest.raises(ParameterError, match=r"not installed.*softtrack\[fast\]"):
         factorize(_spd(), spd=True)
     monkeypatch.setenv(BACKEND_VARIABLE, "")
     assert factorize(_spd(), spd=True).backend == "cvxopt"  # empty: as if unset

@@ -12,7 +12,7 @@ import pytest
 import trimesh
 from scipy.spatial import Delaunay
 
-from softtrack_cli.errors import ConfigError, InputError
+from softtrack_cli.errors import InputError, ParameterError
 from softtrack_cli.mesh.export import export_body
 from softtrack_cli.mesh.importers import import_body_mesh, read_tet_mesh
 from softtrack_cli.mesh.locate import MeshLocator, locate_points, locate_points_masked, points_inside
@@ -218,8 +218,9 @@ def test_refined_trunk_meshes_100k_nodes_with_the_default_quality():
     ],
 )
 def test_trunk_params_refuse_bad_values(kwargs):
-    with pytest.raises(ConfigError, match=next(iter(kwargs))):
+    with pytest.raises(ParameterError) as err:
         TrunkParams(**kwargs)
+    assert err.value.name == next(iter(kwargs)) and "[" not in str(err.value)  # no config key path
 
 
 # ---------------------------------------------------------------------------------------
@@ -407,7 +408,7 @@ def test_import_errors_name_the_path(tmp_path):
     with pytest.raises(InputError, match="unsupported mesh format"):
         (tmp_path / "x.stl").write_text("solid x\nendsolid x\n")
         read_tet_mesh(tmp_path / "x.stl")
-    with pytest.raises(ConfigError, match="scale"):
+    with pytest.raises(ParameterError, match="scale"):
         read_tet_mesh(surf, scale=0.0)
 
 

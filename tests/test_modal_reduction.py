@@ -8,7 +8,7 @@ import pytest
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from softtrack_cli.errors import ConfigError
+from softtrack_cli.errors import ParameterError
 from softtrack_cli.model.descriptor import DescriptorModel, DiscreteSystem
 from softtrack_cli.reduction import modal
 
@@ -118,7 +118,7 @@ def test_reducer_matches_direct_and_bad_orders(system):
     assert np.allclose(np.sort(np.abs(np.linalg.eigvals(a.A))), np.sort(np.abs(np.linalg.eigvals(b.A))), rtol=1e-10)
     assert reduce(8).r == 8 and reduce(2).r == 2
     for bad in (3, 0, -2, 2.0):
-        with pytest.raises(ConfigError):
+        with pytest.raises(ParameterError, match="even integer"):
             modal.modal_bases(system, bad)
 
 

@@ -283,3 +283,39 @@ def test_a_failing_stage_in_a_parallel_run_stops_it_cleanly(reduced, tmp_path, c
     assert not (work / "bound.h5").exists()
     assert not (work / "simulation.h5").exists() and not (work / "certificate.h5").exists()
     assert [p.name for p in work.iterdir() if p.suffix == ".tmp" or p.name.startswith(".")] == []
+
+
+def _work_copy(out: Path, tmp_path: Path, *names: str) -> Path:
+    work = tmp_path / "out"
+    work.mkdir()
+    for name in names:
+        shutil.copy(out / name, work / name)
+    return work
+
+
+def test_a_numerics_parameter_error_names_its_config_key(reduced, tmp_path, capsys):
+    """bound/sampling.py refuses a duration shorter than one period by its own parameter name
+    (``duration``); stage bound says which key: exit 2, no traceback, no bound.h5."""
+    from test_cli import assert_clean_failure, beam_config, run_cli
+
+    work = _work_copy(reduced[2], tmp_path, "mesh.h5", "model.h5", "reduced.h5")
+    config = beam_config(tmp_path, **{"bound.duration": 0.01})
+    code, _, err = run_cli(capsys, "bound", str(config), "--out", str(work))
+    assert_clean_failure(code, err, work, r"\[bound -> duration\] 0.01 s is shorter than one control period h = 0.04 s")
+    assert "duration: " not in err  # the parameter's own name is not repeated after the key
+    assert not (work / "bound.h5").exists()
+
+
+def test_an_lmi_solver_error_names_the_stage_solver_key(reduced, tmp_path, capsys, monkeypatch):
+    """lmi/sdp.py refuses a solver that is not installed as its ``solver`` parameter; stage
+    synth-observer names ``observer -> solver``."""
+    import cvxpy
+
+    from test_cli import assert_clean_failure, beam_config, run_cli
+
+    work = _work_copy(reduced[2], tmp_path, "mesh.h5", "model.h5", "reduced.h5")
+    config = beam_config(tmp_path, **{"observer.solver": "cvxopt"})
+    monkeypatch.setattr(cvxpy, "installed_solvers", lambda: ["CLARABEL", "SCS"])
+    code, _, err = run_cli(capsys, "synth-observer", str(config), "--out", str(work))
+    assert_clean_failure(code, err, work, r"\[observer -> solver\] LMI solver 'cvxopt' is not installed")
+    assert not (work / "observer.h5").exists()

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softtrack_cli.errors import ConfigError, DesignImpossibleError
+from softtrack_cli.errors import DesignImpossibleError, ParameterError
 from softtrack_cli.model.descriptor import DiscreteSystem
 from softtrack_cli.reduction import pod
 
@@ -38,7 +38,7 @@ def test_snapshot_inputs_are_steps_and_held_random_levels():
     assert not np.all(rnd[0] == rnd[4])
     assert np.array_equal(u, pod.snapshot_inputs(3, 12, n_random=2, hold_steps=4, amplitude=[1.0, 2.0, 0.5], seed=7))
     assert not np.array_equal(u, pod.snapshot_inputs(3, 12, n_random=2, hold_steps=4, amplitude=[1.0, 2.0, 0.5], seed=8))
-    with pytest.raises(ConfigError):
+    with pytest.raises(ParameterError):
         pod.snapshot_inputs(2, 0)
 
 
@@ -121,9 +121,9 @@ def test_bad_orders_are_refused(system):
     inputs = pod.snapshot_inputs(system.m, 3, n_random=0)
     with pytest.raises(DesignImpossibleError):
         pod.pod_bases(system, system.nx, inputs=inputs)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ParameterError):
         pod.pod_bases(system, 0, inputs=inputs)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ParameterError):
         pod.pod_bases(system, 2, inputs=inputs, inner_product="h1")
-    with pytest.raises(ConfigError):
+    with pytest.raises(ParameterError):
         pod.pod_bases(system, 2, snapshots=np.ones((3, 4)))

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from softtrack_cli.errors import ConfigError, NumericalError
+from softtrack_cli.errors import NumericalError, ParameterError
 from softtrack_cli.lmi import sdp
 from softtrack_cli.lmi.controller import CONDITION_BOUND, design_controller, verify_controller
 from softtrack_cli.lmi.observer import design_observer, verify_observer
@@ -50,7 +50,7 @@ def test_auto_picks_by_the_largest_psd_block():
     assert sdp.largest_psd_block(prob) == 7
     assert sdp.check_solver("auto") == "auto"
     assert sdp.check_solver("CVXOPT") == "CVXOPT"
-    with pytest.raises(ConfigError, match="auto"):
+    with pytest.raises(ParameterError, match="auto"):
         sdp.check_solver("mosek-ish")
 
 

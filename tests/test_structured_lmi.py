@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softtrack_cli.errors import ConfigError
+from softtrack_cli.errors import ParameterError
 from softtrack_cli.lmi import sdp, structured as st
 
 
@@ -181,5 +181,6 @@ def test_structured_is_for_the_controller_lmi_only():
 
     x = cp.Variable()
     prob = cp.Problem(cp.Minimize(x), [x >= 1])
-    with pytest.raises(ConfigError, match="controller"):
+    with pytest.raises(ParameterError, match="controller") as err:
         sdp.solve(prob, "structured")
+    assert err.value.name == "solver"

@@ -215,15 +215,16 @@ def test_config_tune_section_and_the_free_design(tmp_path):
 
 
 def test_workers_from_the_environment(monkeypatch):
-    from softtrack_cli.errors import ConfigError
+    from softtrack_cli.errors import ParameterError
     from softtrack_cli.tune.cluster import SCHEDULER_VARIABLE, WORKERS_VARIABLE, requested
 
     monkeypatch.setenv(WORKERS_VARIABLE, "3")
     monkeypatch.setenv(SCHEDULER_VARIABLE, "tcp://127.0.0.1:8786")
     assert requested() == (3, "tcp://127.0.0.1:8786")
     monkeypatch.setenv(WORKERS_VARIABLE, "two")
-    with pytest.raises(ConfigError, match="--workers"):
+    with pytest.raises(ParameterError, match="workers") as err:
         requested()
+    assert err.value.name == "workers"
 
 
 def test_a_loop_that_holds_nothing_on_another_model_is_not_the_fastest():

@@ -12,7 +12,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from softtrack_cli.errors import ConfigError, DesignImpossibleError, NumericalError
+from softtrack_cli.errors import DesignImpossibleError, NumericalError, ParameterError
 from softtrack_cli.lmi import sdp
 from softtrack_cli.lmi.verify import (
     UNIT_ROUNDOFF,
@@ -226,8 +226,8 @@ def test_optimal_and_infeasible_statuses():
         sdp.solve(_FakeProblem("infeasible"), "clarabel")
 
 
-def test_unknown_solver_is_a_config_error():
-    with pytest.raises(ConfigError, match="unknown LMI solver"):
+def test_unknown_solver_is_a_parameter_error():
+    with pytest.raises(ParameterError, match="unknown LMI solver"):
         sdp.solve(_FakeProblem("optimal"), "mosek-ish")
 
 

@@ -44,9 +44,9 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from ..errors import DesignImpossibleError, InputError
+from ..errors import DesignImpossibleError, InputError, ParameterError
 from ..reduction.types import ReducedModel
-from ..simulate.plant import ImpulsePrefix, ParameterError
+from ..simulate.plant import ImpulsePrefix
 
 #: B_r counts as rank-deficient when σ_min(B_r)/σ_max(B_r) is below this: projected input
 #: matrices that lose rank exactly (modal truncation with backward Euler, r < 2m) come out

@@ -20,9 +20,9 @@ Reproducibility: each generator draws from ``numpy.random.default_rng`` seeded w
 spawn), so a fixed seed gives the same inputs bit for bit and changing the count of one kind
 leaves the others unchanged.
 
-Errors: a bad parameter raises :class:`ParameterError` (a ``ConfigError`` and a
-``ValueError``) whose ``parameter`` attribute is the argument name exactly as in the
-function signature (``"duration"``, ``"tension_max"``, ...).
+Errors: a bad parameter raises :class:`~softtrack_cli.errors.ParameterError` (exit 2, a
+``ValueError``) whose ``name`` is the argument exactly as in the function signature
+(``"duration"``, ``"tension_max"``, ...); the stage maps it to its config key.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import numpy as np
 # defaults the config shares, each with its reason: softtrack_cli/defaults.py
 from ..defaults import DEFAULT_F_MIN, DEFAULT_HOLD_TIME, DEFAULT_MAX_CORNERS, DEFAULT_N_CHIRP, DEFAULT_N_RANDOM
 from ..fem.types import TensionLimits
-from ..simulate.plant import ParameterError
+from ..errors import ParameterError
 
 #: Relative slack when checking that the box contains the pretension and that samples stay
 #: inside it (tensions are O(1–100) N; this absorbs only rounding of λ0 + u − λ0).

@@ -27,7 +27,7 @@ import scipy.sparse as sp
 
 from ..errors import InputError
 from ..model.linsolve import factorize
-from ..simulate.plant import ParameterError
+from ..errors import ParameterError
 from .sampling import TensionBox
 
 #: Corners of the tension box evaluated exactly for the static radius up to this many cables

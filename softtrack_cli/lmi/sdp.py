@@ -26,7 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..errors import ConfigError, DesignImpossibleError, NumericalError
+from ..errors import DesignImpossibleError, NumericalError, ParameterError
 
 #: Solvers this tool knows, by the name a config uses, and cvxpy's name for them.
 SOLVERS: dict[str, str] = {"clarabel": "CLARABEL", "scs": "SCS", "cvxopt": "CVXOPT"}
@@ -171,8 +171,8 @@ def check_solver(solver: str) -> str:
 
     Raises
     ------
-    ConfigError
-        Unknown solver name, or a known solver that is not installed.
+    ParameterError
+        ``solver``: an unknown name, or a known solver that is not installed.
     """
     import cvxpy as cp
 
@@ -185,13 +185,11 @@ def check_solver(solver: str) -> str:
         check_solver("cvxopt")
         return STRUCTURED
     if key not in SOLVERS:
-        raise ConfigError(
-            f"unknown LMI solver {solver!r}; use one of {sorted(SOLVERS) + [AUTO]}"
-        )
+        raise ParameterError("solver", f"unknown LMI solver {solver!r}; use one of {sorted(SOLVERS) + [AUTO]}")
     name = SOLVERS[key]
     if name not in cp.installed_solvers():
         hint = " (pip install cvxopt)" if key == "cvxopt" else ""
-        raise ConfigError(f"LMI solver {solver!r} is not installed{hint}")
+        raise ParameterError("solver", f"LMI solver {solver!r} is not installed{hint}")
     return name
 
 
@@ -225,8 +223,8 @@ def solve(
 
     Raises
     ------
-    ConfigError
-        Unknown or uninstalled solver.
+    ParameterError
+        ``solver``: unknown, not installed, or 'structured' (which this function does not offer).
     InfeasibleLMIError
         Status ``"infeasible"``: the solver holds a certificate that no solution exists.
     InaccurateSolveError
@@ -238,8 +236,8 @@ def solve(
 
     name = check_solver(solver)
     if name == STRUCTURED:
-        raise ConfigError(f"{what}: solver 'structured' is offered for the controller LMI (33'') "
-                          "with structure 'full' only; use 'auto', 'cvxopt' or 'clarabel'")
+        raise ParameterError("solver", f"{what}: 'structured' is offered for the controller LMI (33'') "
+                             "with structure 'full' only; use 'auto', 'cvxopt' or 'clarabel'")
     if name == AUTO:
         return _solve_auto(problem, options=options, what=what)
     key = str(solver).lower()

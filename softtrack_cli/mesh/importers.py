@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..errors import ConfigError, InputError
+from ..errors import InputError, ParameterError
 from .quality import drop_unused_nodes
 from .select import Selector, build_body_mesh
 from .types import BodyMesh
@@ -25,14 +25,14 @@ from .types import BodyMesh
 TET_MESH_FORMATS = {".vtk": "vtk", ".vtu": "vtu", ".msh": "gmsh"}
 
 
-def check_scale(scale: float, key: str = "mesh -> scale") -> float:
-    """Return ``scale`` as a float, or raise ConfigError if it is not positive and finite."""
+def check_scale(scale: float) -> float:
+    """Return ``scale`` as a float, or raise ParameterError if it is not positive and finite."""
     try:
         s = float(scale)
     except (TypeError, ValueError):
-        raise ConfigError(f"[{key}] must be a positive number (unit factor to m), got {scale!r}") from None
+        raise ParameterError("scale", f"must be a positive number (unit factor to m), got {scale!r}") from None
     if not (np.isfinite(s) and s > 0):
-        raise ConfigError(f"[{key}] must be a positive number (unit factor to m), got {scale!r}")
+        raise ParameterError("scale", f"must be a positive number (unit factor to m), got {scale!r}")
     return s
 
 

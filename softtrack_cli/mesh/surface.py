@@ -18,7 +18,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..errors import ConfigError, InputError
+from ..errors import InputError, ParameterError
 from .importers import check_scale
 from .quality import drop_unused_nodes
 from .select import Selector, build_body_mesh
@@ -156,14 +156,14 @@ def tetrahedralize_surface(
         Unchecked, as Netgen returns them.
     """
     if not (np.isfinite(target_size) and target_size > 0):
-        raise ConfigError(f"[mesh -> surface -> target_size] must be a positive length in m, got {target_size!r}")
+        raise ParameterError("target_size", f"must be a positive length in m, got {target_size!r}")
     if not (np.isfinite(grading) and 0 < grading <= 1):
-        raise ConfigError(f"[mesh -> surface -> grading] must lie in (0, 1], got {grading!r}")
+        raise ParameterError("grading", f"must lie in (0, 1], got {grading!r}")
     try:
         import netgen.meshing as ngm
         from netgen.stl import STLGeometry
     except ImportError:
-        raise ConfigError(
+        raise InputError(
             f"meshing a surface needs Netgen, the optional extra softtrack[surface] "
             f"(pip install '{NETGEN_REQUIREMENT}')"
         ) from None

@@ -37,7 +37,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ParameterError
 from .types import BodyMesh
 
 #: Axial grading choices: ``"taper"`` spaces the layers in proportion to the local radius
@@ -87,8 +87,8 @@ class TrunkParams:
     cable_pull_offset: float = 0.002
 
     def __post_init__(self) -> None:
-        def bad(name: str, msg: str) -> ConfigError:
-            return ConfigError(f"[mesh -> trunk -> {name}] {msg}, got {getattr(self, name)!r}")
+        def bad(name: str, msg: str) -> ParameterError:
+            return ParameterError(name, f"{msg}, got {getattr(self, name)!r}")
 
         for name in ("length", "base_diameter", "tip_diameter", "cable_pull_offset"):
             v = getattr(self, name)
@@ -116,7 +116,7 @@ class TrunkParams:
             > 0; the node count scales roughly as ``factor³``.
         """
         if not factor > 0:
-            raise ConfigError(f"[mesh -> trunk -> refinement] must be > 0, got {factor!r}")
+            raise ParameterError("factor", f"must be > 0, got {factor!r}")
         return replace(
             self,
             n_radial=max(1, int(round(self.n_radial * factor))),

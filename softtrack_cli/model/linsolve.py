@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import ConfigError, NumericalError
+from ..errors import NumericalError, ParameterError
 
 try:  # optional fast backend (extra "fast": needs SuiteSparse headers to build)
     from sksparse.cholmod import cholesky as _cholmod_cholesky  # type: ignore
@@ -85,24 +85,24 @@ def resolve_backend(backend: str = "auto", *, spd: bool = True, is_complex: bool
 
     Raises
     ------
-    ConfigError
-        The variable names an unknown backend or one that is not installed.
-    ValueError
-        ``backend`` is not ``"auto"`` or one of :data:`BACKENDS`.
+    ParameterError
+        ``backend`` is neither ``"auto"`` nor one of :data:`BACKENDS`; or it is ``"auto"`` and
+        the variable names an unknown backend or one that is not installed.
     """
     if backend != "auto":
         if backend not in BACKENDS:
-            raise ValueError(f"unknown sparse backend {backend!r}; use 'auto' or one of {', '.join(BACKENDS)}")
+            raise ParameterError("backend", f"unknown sparse backend {backend!r}; use 'auto' or one of "
+                                            f"{', '.join(BACKENDS)}")
         return backend
     chosen = os.environ.get(BACKEND_VARIABLE, "").strip()
     if chosen:
         if chosen not in BACKENDS:
-            raise ConfigError(f"environment variable {BACKEND_VARIABLE}={chosen!r}: unknown sparse "
-                              f"backend; use one of {', '.join(BACKENDS)} (or unset it)")
+            raise ParameterError("backend", f"environment variable {BACKEND_VARIABLE}={chosen!r}: unknown "
+                                 f"sparse backend; use one of {', '.join(BACKENDS)} (or unset it)")
         if not _INSTALLED[chosen]:
-            raise ConfigError(f"environment variable {BACKEND_VARIABLE}={chosen!r}: that backend is "
-                              f"not installed ({_INSTALL_HINT[chosen]}); installed: "
-                              f"{', '.join(installed_backends())}")
+            raise ParameterError("backend", f"environment variable {BACKEND_VARIABLE}={chosen!r}: that "
+                                 f"backend is not installed ({_INSTALL_HINT[chosen]}); installed: "
+                                 f"{', '.join(installed_backends())}")
         candidates: tuple[str, ...] = (chosen,)
     else:
         candidates = CHOLESKY_PREFERENCE
@@ -179,7 +179,7 @@ def factorize(matrix: sp.spmatrix, *, spd: bool = False, backend: str = "auto",
     NumericalError
         When the factorisation breaks down (singular or, for Cholesky, not positive definite),
         or a Cholesky backend is asked for a complex or non-SPD matrix, or is not installed.
-    ConfigError
+    ParameterError
         :data:`BACKEND_VARIABLE` names an unknown or missing backend.
     """
     A = sp.csc_matrix(matrix)

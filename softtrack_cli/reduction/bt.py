@@ -63,7 +63,7 @@ import scipy.sparse as sp
 
 # defaults the config shares, each with its reason: softtrack_cli/defaults.py
 from ..defaults import ADI_RESIDUAL_TOL, ADI_MAX_STEPS
-from ..errors import ConfigError, DesignImpossibleError, NumericalError
+from ..errors import DesignImpossibleError, NumericalError, ParameterError
 
 #: Block Krylov steps of ``A`` (from ``B``) whose span gives the initial projection shifts.
 INITIAL_KRYLOV_BLOCKS: int = 8
@@ -515,7 +515,8 @@ def _output(system, output) -> sp.csr_matrix:
         return system.model.output_matrix(output)
     C = sp.csr_matrix(output)
     if C.shape[1] != system.nx:
-        raise ConfigError(f"balanced truncation: output matrix has {C.shape[1]} columns, the state has {system.nx}")
+        raise ParameterError("output", f"the output matrix has {C.shape[1]} columns, the state has {system.nx} "
+                                       "(balanced truncation)")
     return C
 
 
@@ -630,9 +631,9 @@ def dense_gramian_factors(system, output="all") -> tuple[LowRankGramian, LowRank
     """
     nx = system.nx
     if nx > DENSE_MAX_STATES:
-        raise ConfigError(
-            f"balanced truncation: gramians 'dense' is for 2n ≤ {DENSE_MAX_STATES} states, "
-            f"the model has {nx}; use gramians 'adi'"
+        raise ParameterError(
+            "gramians", f"'dense' is for 2n ≤ {DENSE_MAX_STATES} states, the model has {nx}; use 'adi' "
+            "(balanced truncation)"
         )
     A, B = system.model.dense_state_space()
     C = _output(system, output).toarray()
@@ -687,13 +688,13 @@ def gramian_factors(
 
     Raises
     ------
-    ConfigError
+    ParameterError
         Unknown Gramian method, or a bad output matrix.
     NumericalError
         An ADI iteration did not reach its tolerance.
     """
     if gramians not in GRAMIAN_METHODS:
-        raise ConfigError(f"balanced truncation: gramians must be one of {GRAMIAN_METHODS}, got {gramians!r}")
+        raise ParameterError("gramians", f"must be one of {GRAMIAN_METHODS}, got {gramians!r} (balanced truncation)")
     C = _output(system, output)
     if gramians == "dense":
         return dense_gramian_factors(system, C)
@@ -742,7 +743,7 @@ def balanced_bases(
 
     Raises
     ------
-    ConfigError
+    ParameterError
         Bad order or Gramian method.
     DesignImpossibleError
         ``r`` exceeds the number of nonzero HSVs.
@@ -750,7 +751,7 @@ def balanced_bases(
         An ADI iteration did not reach its tolerance.
     """
     if not isinstance(order, (int, np.integer)) or isinstance(order, bool) or order < 1:
-        raise ConfigError(f"balanced truncation: order must be a positive integer, got {order!r}")
+        raise ParameterError("order", f"must be a positive integer, got {order!r} (balanced truncation)")
     C = _output(system, output)
     if factors is None:
         factors = gramian_factors(system, output=C, gramians=gramians, tol=tol, max_steps=max_steps, progress=progress)

@@ -30,7 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import ConfigError, NumericalError
+from ..errors import NumericalError, ParameterError
 from ..model.linsolve import factorize
 from .pod import left_basis_from_effective
 
@@ -120,7 +120,7 @@ def lowest_modes(
     """
     n = M.shape[0]
     if not 1 <= k < n:
-        raise ConfigError(f"modal truncation: need 1 ≤ modes < n = {n}, got {k}")
+        raise ParameterError("k", f"modal truncation needs 1 ≤ k < n = {n} modes, got {k}")
     Ks = sp.csc_matrix(K - shift * M) if shift != 0.0 else sp.csc_matrix(K)
     try:
         fac = factorize(Ks, spd=shift <= 0.0, backend=backend if shift <= 0.0 else "splu")
@@ -146,8 +146,8 @@ def lowest_modes(
 
 def _check_order(order) -> int:
     if not isinstance(order, (int, np.integer)) or isinstance(order, bool) or order < 2 or order % 2:
-        raise ConfigError(
-            f"modal truncation: order must be a positive even integer (each mode φ enters "
+        raise ParameterError(
+            "order", f"must be a positive even integer (each mode φ of the modal truncation enters "
             f"in v and in q), got {order!r}"
         )
     return int(order)

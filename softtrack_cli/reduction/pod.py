@@ -37,7 +37,7 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ConfigError, DesignImpossibleError, NumericalError
+from ..errors import DesignImpossibleError, NumericalError, ParameterError
 
 #: Singular values of the snapshot matrix below this fraction of the largest are rounding
 #: (about 100 ulps of float64): they fix the numerical rank of the snapshot set.
@@ -122,10 +122,9 @@ def snapshot_inputs(
     inputs : (T, m, k) float, N
         ``k = m·steps + n_random`` runs.
     """
-    if n_steps < 1 or hold_steps < 1 or n_random < 0:
-        raise ConfigError(
-            f"POD snapshots: need n_steps ≥ 1, hold_steps ≥ 1, n_random ≥ 0; got {n_steps}, {hold_steps}, {n_random}"
-        )
+    for name, value, least in (("n_steps", n_steps, 1), ("hold_steps", hold_steps, 1), ("n_random", n_random, 0)):
+        if value < least:
+            raise ParameterError(name, f"must be ≥ {least}, got {value} (POD snapshots)")
     a = np.broadcast_to(np.asarray(amplitude, dtype=float), (m,))
     runs = []
     if steps:
@@ -139,7 +138,7 @@ def snapshot_inputs(
         levels = rng.uniform(-1.0, 1.0, size=(n_levels, m)) * a
         runs.append(np.repeat(levels, hold_steps, axis=0)[:n_steps])
     if not runs:
-        raise ConfigError("POD snapshots: no runs (steps is off and n_random = 0)")
+        raise ParameterError("n_random", "no runs: steps is off and n_random = 0 (POD snapshots)")
     return np.stack(runs, axis=2)
 
 
@@ -175,7 +174,7 @@ def inner_product_matrix(system, inner_product: str = "energy") -> sp.csr_matrix
         return None
     if inner_product == "energy":
         return sp.block_diag([system.model.M, system.model.K], format="csr")
-    raise ConfigError(f"POD: inner_product must be one of {INNER_PRODUCTS}, got {inner_product!r}")
+    raise ParameterError("inner_product", f"must be one of {INNER_PRODUCTS}, got {inner_product!r} (POD)")
 
 
 def pod_modes(
@@ -241,7 +240,7 @@ def _check_order(order, rank: int, n_snapshots: int) -> int:
     if order is None:
         return rank
     if not isinstance(order, (int, np.integer)) or isinstance(order, bool) or order < 1:
-        raise ConfigError(f"POD: order must be a positive integer, got {order!r}")
+        raise ParameterError("order", f"must be a positive integer, got {order!r} (POD)")
     if order > rank:
         raise DesignImpossibleError(
             f"POD: order r = {order} exceeds the rank {rank} of the {n_snapshots} snapshots; "
@@ -283,7 +282,7 @@ def _all_modes(
 ) -> tuple[np.ndarray, np.ndarray, object, dict]:
     """Snapshots (simulated unless given) and all their POD modes; the info common to all orders."""
     if projection not in PROJECTIONS:
-        raise ConfigError(f"POD: projection must be one of {PROJECTIONS}, got {projection!r}")
+        raise ParameterError("projection", f"must be one of {PROJECTIONS}, got {projection!r} (POD)")
     theta = inner_product_matrix(system, inner_product)
     source = "given snapshots"
     if snapshots is None:
@@ -297,7 +296,7 @@ def _all_modes(
         snapshots = collect_snapshots(system, inputs, progress=sub)
     X = np.asarray(snapshots, dtype=float)
     if X.ndim != 2 or X.shape[0] != system.nx:
-        raise ConfigError(f"POD: snapshots must have shape (2n = {system.nx}, s), got {X.shape}")
+        raise ParameterError("snapshots", f"must have shape (2n = {system.nx}, s), got {X.shape} (POD)")
     if progress is not None:
         progress(f"POD: SVD of {X.shape[1]} snapshots", 0.8)
     modes, sig = pod_modes(X, theta)
@@ -361,7 +360,7 @@ def pod_bases(
 
     Raises
     ------
-    ConfigError
+    ParameterError
         Bad parameters.
     DesignImpossibleError
         ``r`` exceeds the snapshot rank, or the Galerkin matrix ``VᵀEV`` is singular.
@@ -440,7 +439,7 @@ def pod_reducer(
             )
             unknown = set(options) - set(kw)
             if unknown:
-                raise ConfigError(f"POD: unknown options {sorted(unknown)}")
+                raise ParameterError("options", f"unknown POD options {sorted(unknown)}")
             kw.update(options)
             cache["m"] = _all_modes(system, progress=progress, **kw)
         modes, sig, theta, info = cache["m"]

@@ -73,7 +73,7 @@ import scipy.sparse as sp
 
 # defaults the config shares, each with its reason: softtrack_cli/defaults.py
 from ..defaults import IMPULSE_TOL
-from ..errors import ConfigError, InputError
+from ..errors import InputError, ParameterError
 from ..fem.types import MechanicalModel, TensionLimits
 from ..lmi.loop import LoopDesign
 from ..reduction.types import ReducedModel
@@ -1003,7 +1003,7 @@ def simulate_closed_loop(
     ------
     InputError
         Inconsistent sizes (design against plant, ``s_star``), an unknown anti-windup mode.
-    ConfigError
+    ParameterError
         ``feedforward=True`` with a design that has none.
     """
     _check_design(design, plant)
@@ -1020,8 +1020,8 @@ def simulate_closed_loop(
     if feedforward is None:
         feedforward = design.feedforward is not None
     if feedforward and design.feedforward is None:
-        raise ConfigError("feedforward is on but the design has no feedforward matrix N_ff "
-                          "(design the controller with feedforward, or turn it off)")
+        raise ParameterError("feedforward", "on, but the design has no feedforward matrix N_ff "
+                             "(design the controller with feedforward, or turn it off)")
     T = s_star.shape[0]
     h, r, m, p_t = plant.h, design.r, design.m, design.p_t
     n_o = design.n_observer

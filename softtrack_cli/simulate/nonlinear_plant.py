@@ -95,7 +95,7 @@ from typing import Callable, Iterator
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import InputError, NumericalError
+from ..errors import InputError, NumericalError, ParameterError
 from ..fem.corotational import (
     CorotationalBody,
     ElementState,
@@ -105,7 +105,7 @@ from ..fem.corotational import (
 )
 from ..fem.types import MechanicalModel
 from ..model.linsolve import Factor, factorize
-from .plant import DEFAULT_RHO_INF, ParameterError, generalized_alpha_parameters
+from .plant import DEFAULT_RHO_INF, generalized_alpha_parameters
 
 #: Default substeps per control period of the nonlinear plant (module notes of
 #: :mod:`softtrack_cli.simulate.plant` for the linear plant's 20). Measured on the trunk

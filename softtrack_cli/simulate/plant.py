@@ -96,7 +96,7 @@ import scipy.sparse.linalg as spla
 
 # defaults the config shares, each with its reason: softtrack_cli/defaults.py
 from ..defaults import DEFAULT_RHO_INF, DEFAULT_SUBSTEPS
-from ..errors import ConfigError, InputError
+from ..errors import InputError, ParameterError
 from ..model.linsolve import Factor, factorize
 
 #: Relative symmetry tolerance for M, D, K (they must be symmetric for the SPD factorisation
@@ -133,20 +133,6 @@ GIL_FREE_SOLVE_BACKENDS: frozenset[str] = frozenset({"splu"})
 #: multi-vector kernel for 2–5 columns, and slower from 6 or 7 (the result is the same
 #: sum in the same order either way).
 COLUMN_LOOP_MAX: int = 5
-
-
-class ParameterError(ConfigError, ValueError):
-    """A parameter has an invalid value.
-
-    ``parameter`` is the name of the offending argument exactly as in the function
-    signature (``"duration"``, ``"rho_inf"``, ...), so a caller can map it to its own key
-    path (``bound.duration``). It is a :class:`~softtrack_cli.errors.ConfigError` (exit 2)
-    and a :class:`ValueError`.
-    """
-
-    def __init__(self, parameter: str, message: str) -> None:
-        super().__init__(f"{parameter}: {message}")
-        self.parameter = parameter
 
 
 def generalized_alpha_parameters(rho_inf: float) -> tuple[float, float, float, float]:

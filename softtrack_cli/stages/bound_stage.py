@@ -12,6 +12,7 @@ from ..config import PipelineConfig
 from ..reduction.types import ReducedModel
 from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
+from .parameters import parameter_keys, same_names
 
 
 def reduced_from_artifact(artifact) -> ReducedModel:
@@ -52,6 +53,18 @@ def impulse_from_artifact(artifact):
                          substeps=int(d["substeps"]), rho_inf=float(d["rho_inf"]))
 
 
+#: The config key of each parameter of the sampling, the plant, η and the workspace that is
+#: not the ``bound`` key of the same name (:func:`compute` adds those).
+BOUND_KEYS: dict[str, str] = {
+    "h": "assemble -> h",
+    "tension_min": "assemble -> actuation -> tension_min",
+    "tension_max": "assemble -> actuation -> tension_max",
+    "pretension": "assemble -> actuation -> pretension",
+    "substeps": "plant -> substeps",
+    "rho_inf": "plant -> rho_inf",
+}
+
+
 def _upstream(config: PipelineConfig) -> tuple[str, ...]:
     base = ("assemble", "reduce")
     return base + (("mesh",) if config.assemble.source == "mesh" else ())
@@ -62,7 +75,7 @@ def compute(ctx: StageContext) -> StageOutput:
     from ..bound.sampling import TensionBox, workspace_inputs
     from ..bound.workspace import tip_workspace
     from ..model.descriptor import DescriptorModel, DiscreteSystem
-    from ..simulate.plant import AccuratePlant, ParameterError
+    from ..simulate.plant import AccuratePlant
     from .assemble_stage import mechanical_from_artifact
 
     section, plant_cfg = ctx.config.bound, ctx.config.plant
@@ -77,9 +90,10 @@ def compute(ctx: StageContext) -> StageOutput:
         raise config_error("bound -> body_length", "required when the model comes from files (no mesh)")
     if section.f_max is not None and section.f_max > 0.5 / h:
         raise config_error("bound -> f_max", f"above the Nyquist frequency {0.5 / h:g} Hz of assemble.h")
-    box = TensionBox(mech.tension_min, mech.tension_max, mech.pretension)
+    keys = {**same_names("bound", type(section).model_fields), **BOUND_KEYS}
     with ctx.reporter.progress("bound") as progress:
-        try:
+        with parameter_keys(keys):
+            box = TensionBox(mech.tension_min, mech.tension_max, mech.pretension)
             excitation = workspace_inputs(
                 box, h, section.duration, corners=section.corners, max_corners=section.max_corners,
                 n_random=section.n_random, hold_time=section.hold_time, n_chirp=section.n_chirp,
@@ -89,22 +103,23 @@ def compute(ctx: StageContext) -> StageOutput:
                 simulator = AccuratePlant.from_mechanical(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
             else:
                 simulator = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
-        except ParameterError as exc:
-            raise config_error(f"bound -> {exc.parameter}", str(exc)) from None
         progress("simulating", 0.1)
         try:
-            projected = simulate_projected(
-                simulator, excitation.inputs, reduced, mech.C_m, mech.C_t, method=section.method,
-                progress=lambda msg, f: progress(msg, 0.1 + 0.75 * f),
-            )
+            with parameter_keys(keys):
+                projected = simulate_projected(
+                    simulator, excitation.inputs, reduced, mech.C_m, mech.C_t, method=section.method,
+                    progress=lambda msg, f: progress(msg, 0.1 + 0.75 * f),
+                )
         finally:
             if hasattr(simulator, "close"):
                 simulator.close()  # the accurate plant's worker threads, if it started any
         progress("η and c", 0.9)
-        bound = modelling_error_bound(projected, reduced, level_margin=section.level_margin)
+        with parameter_keys(keys):
+            bound = modelling_error_bound(projected, reduced, level_margin=section.level_margin)
         try:
-            ws = tip_workspace(mech.K, mech.H, mech.C_m, mech.measured_names, excitation.inputs, body_length,
-                               marker=section.marker, trajectory_outputs=projected.measured, box=box)
+            with parameter_keys(keys):
+                ws = tip_workspace(mech.K, mech.H, mech.C_m, mech.measured_names, excitation.inputs, body_length,
+                                   marker=section.marker, trajectory_outputs=projected.measured, box=box)
         except (KeyError, ValueError) as exc:
             raise config_error("bound -> marker", str(exc)) from None
 

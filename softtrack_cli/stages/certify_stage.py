@@ -22,6 +22,7 @@ from ..config import PipelineConfig
 from ..errors import InputError
 from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
+from .parameters import parameter_keys
 
 
 def _trajectory_files(config: PipelineConfig, base_dir: Path) -> list[Path]:
@@ -65,7 +66,8 @@ def compute(ctx: StageContext) -> StageOutput:
             from ..lmi.certificate import reference_state_gain
 
             x_star = float(cfg.s_bar) * reference_state_gain(design)
-    with ctx.reporter.progress("certify") as progress:
+    keys = {"solver": "certify -> solver", "substeps": "plant -> substeps", "rho_inf": "plant -> rho_inf"}
+    with ctx.reporter.progress("certify") as progress, parameter_keys(keys):
         progress("ISS certificate (35)", 0.05)
         iss = certify_iss(
             design, eta, s_bar, workspace_level=c, alpha=cfg.alpha, alpha_tol=cfg.alpha_tol,

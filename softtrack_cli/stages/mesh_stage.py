@@ -12,6 +12,7 @@ from ..errors import InputError
 from ..mesh.types import BodyMesh, Cable, Marker
 from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
+from .parameters import parameter_keys
 
 
 def _input_files(config: PipelineConfig, base_dir: Path) -> list[Path]:
@@ -27,23 +28,41 @@ def _resolve(base_dir: Path, path: Path) -> Path:
     return path if path.is_absolute() else base_dir / path
 
 
+#: The config key of each parameter of the trunk generator (mesh/trunk.py).
+TRUNK_KEYS: dict[str, str] = {
+    **{name: f"mesh -> trunk -> {name}" for name in ("length", "base_diameter", "tip_diameter", "n_radial",
+                                                      "n_sectors", "n_axial", "axial_grading",
+                                                      "cable_radius_fraction")},
+    "cable_length_fraction": "mesh -> trunk -> cable_end_fraction",
+    "cable_angles_deg": "mesh -> trunk -> n_cables",
+    "factor": "mesh -> trunk -> refinement",
+}
+
+#: The config key of each parameter of the surface mesher (mesh/surface.py).
+SURFACE_KEYS: dict[str, str] = {"target_size": "mesh -> surface -> element_size", "scale": "mesh -> surface -> scale"}
+
+#: The config key of each parameter of the mesh importer (mesh/importers.py).
+IMPORT_KEYS: dict[str, str] = {"scale": "mesh -> import -> scale"}
+
+
 def _trunk_params(section: MeshSection):
     from ..mesh.trunk import TrunkParams
 
     t = section.trunk
-    params = TrunkParams(
-        length=t.length,
-        base_diameter=t.base_diameter,
-        tip_diameter=t.tip_diameter,
-        cable_angles_deg=tuple(360.0 * k / t.n_cables for k in range(t.n_cables)),
-        cable_radius_fraction=t.cable_radius_fraction,
-        cable_length_fraction=t.cable_end_fraction,
-        n_radial=t.n_radial,
-        n_sectors=t.n_sectors,
-        n_axial=t.n_axial,
-        axial_grading=t.axial_grading,
-    )
-    return params.refined(t.refinement) if t.refinement != 1.0 else params
+    with parameter_keys(TRUNK_KEYS):
+        params = TrunkParams(
+            length=t.length,
+            base_diameter=t.base_diameter,
+            tip_diameter=t.tip_diameter,
+            cable_angles_deg=tuple(360.0 * k / t.n_cables for k in range(t.n_cables)),
+            cable_radius_fraction=t.cable_radius_fraction,
+            cable_length_fraction=t.cable_end_fraction,
+            n_radial=t.n_radial,
+            n_sectors=t.n_sectors,
+            n_axial=t.n_axial,
+            axial_grading=t.axial_grading,
+        )
+        return params.refined(t.refinement) if t.refinement != 1.0 else params
 
 
 def generate_body(section: MeshSection, base_dir: Path, progress=None) -> tuple[BodyMesh, np.ndarray | None]:
@@ -64,15 +83,17 @@ def generate_body(section: MeshSection, base_dir: Path, progress=None) -> tuple[
     if section.source == "import":
         from ..mesh.importers import read_tet_mesh
 
-        nodes, tets, kept = read_tet_mesh(
-            _resolve(base_dir, section.import_.path), scale=section.import_.scale, return_kept=True
-        )
+        with parameter_keys(IMPORT_KEYS):
+            nodes, tets, kept = read_tet_mesh(
+                _resolve(base_dir, section.import_.path), scale=section.import_.scale, return_kept=True
+            )
         body = BodyMesh(nodes=nodes, tets=tets, fixed_nodes=np.zeros(0, np.int64), cables=(), markers=(), source=f"import {section.import_.path}")
         return body, kept
     from ..mesh.surface import mesh_surface_file
 
     s = section.surface
-    nodes, tets = mesh_surface_file(_resolve(base_dir, s.path), s.element_size, scale=s.scale, progress=progress)
+    with parameter_keys(SURFACE_KEYS):
+        nodes, tets = mesh_surface_file(_resolve(base_dir, s.path), s.element_size, scale=s.scale, progress=progress)
     return BodyMesh(nodes=nodes, tets=tets, fixed_nodes=np.zeros(0, np.int64), cables=(), markers=(), source=f"surface {s.path}"), None
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from ..errors import DesignImpossibleError, SofttrackError
 from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
+from .parameters import parameter_keys
 
 
 def _reducer(method: str, system, section, design: str, coords: str | None = None,
@@ -194,7 +195,9 @@ def compute(ctx: StageContext) -> StageOutput:
             raise config_error(f"reduce -> {key}", f"orders must be below the full order {2 * mech.n}")
     system = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
     rows: list[list[Any]] = []
-    with ctx.reporter.progress("reduce") as progress:
+    # a bad order given to a reducer is the config's order, or one of the candidates
+    keys = {"order": "reduce -> order" if isinstance(section.order, int) else "reduce -> candidate_orders"}
+    with ctx.reporter.progress("reduce") as progress, parameter_keys(keys):
         progress("full-order impulse response", 0.02)
         decision = use_prereduction(section.prereduce, system.nx)
         snapshots: list | None = None if decision is False else []

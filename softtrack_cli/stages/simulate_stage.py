@@ -18,6 +18,7 @@ import numpy as np
 from ..config import PipelineConfig
 from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
+from .parameters import parameter_keys
 
 
 #: A scenario that saturates a cable more than this fraction of the time is warned about
@@ -81,7 +82,8 @@ def compute(ctx: StageContext) -> StageOutput:
         raise config_error("simulate -> marker", str(exc)) from None
     limits = ActuatorLimits.from_mechanical(mech)
     timings: dict[str, float] = {}
-    with ctx.reporter.progress("simulate") as progress:
+    keys = {"feedforward": "simulate -> feedforward", "substeps": "plant -> substeps", "rho_inf": "plant -> rho_inf"}
+    with ctx.reporter.progress("simulate") as progress, parameter_keys(keys):
         progress("building the plant", 0.02)
         G = static_gain(mech)
         shaped = shaped_scenarios(ctx.config, ctx.base_dir, mech, design, limits, G)

@@ -20,6 +20,7 @@ from ..artifacts import write_text_atomic
 from ..lmi.loop import LoopDesign
 from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, register
+from .parameters import parameter_keys
 
 
 def _check_payload(check) -> dict[str, Any]:
@@ -51,7 +52,7 @@ def compute_observer(ctx: StageContext) -> StageOutput:
 
     cfg = effective_section(ctx.config, "observer", ctx.inputs.get("tune"))
     reduced = reduced_from_artifact(ctx.inputs["reduce"])
-    with ctx.reporter.progress("synth-observer") as progress:
+    with ctx.reporter.progress("synth-observer") as progress, parameter_keys({"solver": "observer -> solver"}):
         result = design_observer_physical(
             reduced,
             q_d=cfg.disturbance_order,
@@ -127,7 +128,7 @@ def compute_controller(ctx: StageContext) -> StageOutput:
     cfg = effective_section(ctx.config, "controller", ctx.inputs.get("tune"))
     reduced = reduced_from_artifact(ctx.inputs["reduce"])
     q_d = int(ctx.inputs["synth-observer"].read("q_d"))
-    with ctx.reporter.progress("synth-controller") as progress:
+    with ctx.reporter.progress("synth-controller") as progress, parameter_keys({"solver": "controller -> solver"}):
         result = design_controller_physical(
             reduced,
             reference=cfg.reference,

@@ -29,6 +29,7 @@ from ..config import PipelineConfig
 from ..errors import DesignImpossibleError, InputError
 from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
+from .parameters import parameter_keys
 
 #: Rows of the Pareto front printed by the stage (tune.yaml and tune.h5 keep them all).
 FRONT_ROWS_SHOWN = 12
@@ -277,13 +278,16 @@ def compute(ctx: StageContext) -> StageOutput:
     from ..tune.search import search
 
     config = ctx.config
-    workers, scheduler = requested()
+    # the CLI passes --workers and --scheduler through the environment (tune/cluster.py)
+    options = {"workers": "--workers", "scheduler": "--scheduler"}
+    with parameter_keys(options):
+        workers, scheduler = requested()
     with ctx.reporter.progress("tune") as progress:
         problem, space, context = prepare(ctx, lambda msg, f: progress(msg, 0.08 * f))
         mech, h, scheme, reduced_full = context["mech"], context["h"], context["scheme"], context["reduced"]
         coverage, x_star = context["coverage"], context["x_star"]
         eta, c, r = problem.eta, problem.workspace_level, reduced_full.r
-        with open_runner(workers, scheduler) as runner:
+        with parameter_keys(options), open_runner(workers, scheduler) as runner:
             runner_text = runner.description
             ctx.reporter.info(f"tune: candidates run on {runner_text}")
             result = search(problem, space, runner,

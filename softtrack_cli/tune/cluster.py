@@ -21,7 +21,7 @@ import logging
 import os
 from typing import Any, Callable, Iterator, Sequence
 
-from ..errors import ConfigError
+from ..errors import ParameterError
 
 #: Environment variables through which ``softtrack tune --workers/--scheduler`` reach the stage
 #: (also when it runs in a process of ``run --jobs``). Not part of any provenance: the results
@@ -43,8 +43,8 @@ def requested() -> tuple[int, str | None]:
 
     Raises
     ------
-    ConfigError
-        A worker count that is not an integer ≥ 0.
+    ParameterError
+        ``workers``: a count that is not an integer ≥ 0.
     """
     text = os.environ.get(WORKERS_VARIABLE, "").strip()
     scheduler = os.environ.get(SCHEDULER_VARIABLE, "").strip() or None
@@ -53,9 +53,9 @@ def requested() -> tuple[int, str | None]:
     try:
         workers = int(text)
     except ValueError:
-        raise ConfigError(f"--workers must be an integer ≥ 0, got {text!r}") from None
+        raise ParameterError("workers", f"must be an integer ≥ 0, got {text!r}") from None
     if workers < 0:
-        raise ConfigError(f"--workers must be an integer ≥ 0, got {workers}")
+        raise ParameterError("workers", f"must be an integer ≥ 0, got {workers}")
     return workers, scheduler
 
 
@@ -137,8 +137,8 @@ def open_runner(workers: int, scheduler: str | None = None) -> Iterator[Any]:
 
     Raises
     ------
-    ConfigError
-        A scheduler that cannot be reached.
+    ParameterError
+        ``scheduler``: an address that cannot be reached.
     """
     if scheduler is None and workers == 0:
         yield SerialRunner()
@@ -154,7 +154,7 @@ def open_runner(workers: int, scheduler: str | None = None) -> Iterator[Any]:
             try:
                 client = Client(scheduler, timeout="20s")
             except (OSError, TimeoutError) as exc:
-                raise ConfigError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
+                raise ParameterError("scheduler", f"{scheduler}: cannot reach the Dask scheduler ({exc})") from None
             n = len(client.scheduler_info().get("workers", {}))
             description = f"the Dask scheduler at {scheduler} ({n} worker{'' if n == 1 else 's'})"
         else:
