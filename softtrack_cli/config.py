@@ -567,7 +567,7 @@ class BoundSection(_Section):
     f_max: PositiveFloat | None = Field(None, description="highest chirp frequency, Hz (default: Nyquist)")
     seed: int = Field(0, ge=0, description="seed of the random excitations")
     level_margin: float = Field(
-        1.0, gt=0, le=1, description="workspace level c = margin × max‖x_r‖² (≤ 1: only where sampled)"
+        defaults.LEVEL_MARGIN, gt=0, le=1, description="workspace level c = margin × max‖x_r‖² (≤ 1: only where sampled)"
     )
     method: Literal["auto", "direct", "impulse"] = Field(
         "auto", description="direct simulation, or superposition of impulse responses from rest"
@@ -647,7 +647,7 @@ class ControllerSection(_Section):
         "time (no finite zeros: exactly invertible, for simulate.shaping)"
     )
     pole_choice: Literal["slowest", "fastest"] = Field("slowest", description="decoupled: which reduced poles set the lags")
-    reference_pole_factor: PositiveFloat = Field(1.5, description="decoupled: lag poles at this × the reduced poles' real parts")
+    reference_pole_factor: PositiveFloat = Field(defaults.REFERENCE_POLE_FACTOR, description="decoupled: lag poles at this × the reduced poles' real parts")
     decay_rate: float = Field(defaults.CONTROLLER_DECAY_RATE, ge=0, lt=1, description="α_c: ρ(A_c − B̄K_c) < √(1 − α_c)")
     gain_bound: PositiveFloat = Field(defaults.CONTROLLER_GAIN_BOUND, description="κ_c: ‖B_r K_c‖ < √κ_c in B_r-orthonormal coordinates")
     effort_penalty: float = Field(0.0, ge=0, description="ρ_u: control-effort rows in the performance output")
@@ -830,7 +830,7 @@ class PointToPointSpec(_Section):
         min_length=1, description="tip displacements from rest, m, visited in turn", json_schema_extra=LENGTH
     )
     hold: PositiveFloat = Field(6.0, description="time at each target, s")
-    lead: float = Field(0.2, ge=0, description="time at rest before the first move, s")
+    lead: float = Field(defaults.SCENARIO_LEAD, ge=0, description="time at rest before the first move, s")
     move_time: MoveTime | None = Field(
         "auto",
         description="each move is a minimum-jerk transition of this duration, s; auto: the shortest whole number of "
@@ -844,8 +844,8 @@ class PushSpec(_Section):
     target: Vec3 = Field(description="tip displacement held during the push, m", json_schema_extra=LENGTH)
     force: Vec3 = Field(description="force on the tip marker, N", json_schema_extra=_unit("force"))
     duration: PositiveFloat = Field(0.2, description="how long the force acts, s")
-    settle: PositiveFloat = Field(4.0, description="time on target before the push, s")
-    after: PositiveFloat = Field(4.0, description="time after the push, s")
+    settle: PositiveFloat = Field(defaults.PUSH_SETTLE, description="time on target before the push, s")
+    after: PositiveFloat = Field(defaults.PUSH_AFTER, description="time after the push, s")
     move_time: MoveTime | None = Field("auto", description="the approach to the target, as point_to_point.move_time")
 
 
@@ -856,7 +856,7 @@ class SinusoidSpec(_Section):
     frequency: PositiveFloat = Field(0.2, description="Hz, below Nyquist")
     duration: PositiveFloat = Field(10.0, description="s")
     axis: Literal["x", "y", "z"] = "x"
-    lead: float = Field(0.2, ge=0, description="time at rest before the sine starts, s")
+    lead: float = Field(defaults.SCENARIO_LEAD, ge=0, description="time at rest before the sine starts, s")
 
 
 class BeyondSpec(_Section):
@@ -874,7 +874,7 @@ class _TrajectoryBase(_Section):
     """Common keys of a wanted trajectory (simulate.trajectories)."""
 
     name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_-]*$", description="the trajectory's name (plots, metrics)")
-    lead: float = Field(0.2, ge=0, description="time at rest first, s")
+    lead: float = Field(defaults.SCENARIO_LEAD, ge=0, description="time at rest first, s")
     lead_in: float = Field(
         1.0, ge=0, description="a C² quintic from rest to the trajectory's start (position, velocity, acceleration), s"
     )

@@ -106,6 +106,11 @@ DEFAULT_N_CHIRP: int = 16
 #: Lowest chirp frequency, Hz: below the first bending mode of the trunk (4 Hz).
 DEFAULT_F_MIN: float = 0.2
 
+#: Margin on the workspace level ``c = margin × max‖x_r‖²`` of (41): 1 claims the level set
+#: the sampled trajectories reached and no more (a margin above 1 would claim states that were
+#: never simulated, so η would not be known there).
+LEVEL_MARGIN: float = 1.0
+
 # --------------------------------------------------------------------------------------
 # synth-observer: the PI observer LMI (29) (lmi/observer.py, method.md §5)
 # --------------------------------------------------------------------------------------
@@ -162,6 +167,10 @@ CONTROLLER_LMI_MARGIN: float = 1e-6
 #: an objective 2.7× CVXOPT's): its "optimal" on this LMI is its own tolerance, not the optimum.
 CONDITION_BOUND: float = 1e4
 
+#: Factor on the real parts of the reduced model's poles that places the lags of the decoupled
+#: reference (``controller.reference: decoupled``): the authors' toolbox value.
+REFERENCE_POLE_FACTOR: float = 1.5
+
 # --------------------------------------------------------------------------------------
 # certify (lmi/certificate.py, lmi/fullorder.py, method.md §7)
 # --------------------------------------------------------------------------------------
@@ -192,3 +201,12 @@ IMPULSE_TOL: float = 1e-9
 
 #: Factor beyond the static linear workspace of the ``beyond-workspace`` scenario.
 BEYOND_FACTOR: float = 1.5
+
+#: Rest before a scenario's first move, s: five control periods at h = 0.04 s, so that every
+#: plot and metric starts from the equilibrium the loop was designed at.
+SCENARIO_LEAD: float = 0.2
+
+#: Time on target before the push and after it, s, in the ``push`` scenario: 2.5 times the 1.6 s
+#: time constant the default decay rate CONTROLLER_DECAY_RATE bounds, so that the loop has settled on the target before the push and the recovery is seen to its end.
+PUSH_SETTLE: float = 4.0
+PUSH_AFTER: float = 4.0

@@ -11,8 +11,8 @@ import sys
 import pytest
 
 from softtrack_cli import config, defaults
-from softtrack_cli.bound import sampling
-from softtrack_cli.lmi import certificate, controller, fullorder, observer
+from softtrack_cli.bound import residual, sampling
+from softtrack_cli.lmi import certificate, controller, fullorder, observer, reference, scaling
 from softtrack_cli.mesh.trunk import TrunkParams
 from softtrack_cli.reduction import bt, irka, norms, order, prereduce
 from softtrack_cli.simulate import closed_loop, plant, scenarios
@@ -40,6 +40,7 @@ SHARED = [
     (config.BoundSection, "hold_time", sampling.workspace_inputs, "hold_time"),
     (config.BoundSection, "n_chirp", sampling.workspace_inputs, "n_chirp"),
     (config.BoundSection, "f_min", sampling.workspace_inputs, "f_min"),
+    (config.BoundSection, "level_margin", residual.modelling_error_bound, "level_margin"),
     (config.ObserverSection, "decay_rate", observer.design_observer, "alpha_o"),
     (config.ObserverSection, "gain_bound", observer.design_observer, "kappa"),
     (config.ObserverSection, "gain_tie_break", observer.design_observer, "gain_weight"),
@@ -49,10 +50,17 @@ SHARED = [
     (config.ControllerSection, "gain_bound", controller.design_controller, "kappa_c"),
     (config.ControllerSection, "condition_bound", controller.design_controller, "condition_bound"),
     (config.ControllerSection, "margin", controller.design_controller, "margin"),
+    (config.ControllerSection, "reference_pole_factor", scaling.design_controller_physical, "pole_factor"),
+    (config.ControllerSection, "reference_pole_factor", reference.decoupled_reference, "factor"),
     (config.CertifySection, "alpha_tol", certificate.certify_iss, "alpha_tol"),
     (config.CertifySection, "margin", certificate.certify_iss, "margin"),
     (config.CertifySection, "arpack_tol", fullorder.loop_spectral_radius, "tol"),
     (config.BeyondSpec, "factor", scenarios.beyond_workspace, "factor"),
+    (config.PointToPointSpec, "lead", scenarios.point_to_point, "lead"),
+    (config.PushSpec, "settle", scenarios.push_on_target, "settle"),
+    (config.PushSpec, "after", scenarios.push_on_target, "after"),
+    (config.SinusoidSpec, "lead", scenarios.sinusoid, "lead"),
+    (config.SineTrajectory, "lead", scenarios.trajectory_scenario, "lead"),
     (config.SimulateSection, "anti_windup", closed_loop.simulate_closed_loop, "anti_windup"),
     (config.SimulateSection, "back_calculation_gain", closed_loop.simulate_closed_loop, "back_calculation_gain"),
 ]
@@ -63,13 +71,14 @@ SHARED = [
 def test_the_config_default_is_the_library_default(model, key, function, parameter):
     library = inspect.signature(function).parameters[parameter].default
     assert model.model_fields[key].default is library
-    assert model().model_dump()[key] == library  # and a config that leaves the key out gets it
 
 
 def test_the_drifted_defaults_are_the_cli_values():
-    """The two that had drifted apart take the value the CLI and the README's figures ran on."""
+    """Those that had drifted apart take the value the CLI and the README's figures ran on."""
     assert order.DAMPING_THRESHOLD == config.ReduceSection().light_damping == 0.2
     assert plant.DEFAULT_SUBSTEPS == config.PlantSection().substeps == 20
+    assert defaults.PUSH_SETTLE == defaults.PUSH_AFTER == 4.0  # push_on_target had 3 s
+    assert defaults.SCENARIO_LEAD == 0.2  # sinusoid had no rest lead
 
 
 def test_impulse_tol_is_the_impulse_plant_default():

@@ -70,7 +70,7 @@ def test_push_and_sinusoid_definitions():
     assert sc.T == round(2.4 / 0.04)
     f = sc.push.series(sc.T, 0.04)
     assert np.count_nonzero(f[:, 0]) == 5 and f[30, 0] == 0.5 and f[35, 0] == 0.0
-    si = sinusoid(NAMES, 2e-3, 0.5, 0.04, duration=4.0, axis="x")
+    si = sinusoid(NAMES, 2e-3, 0.5, 0.04, duration=4.0, axis="x", lead=0.0)  # the sine from t = 0
     t = si.t
     np.testing.assert_allclose(si.wanted[:, 0], 2e-3 * np.sin(np.pi * t), atol=1e-18)
     np.testing.assert_array_equal(si.wanted[:, 1:], 0.0)  # y = 0 (and z, saddle)
@@ -227,7 +227,7 @@ def test_sinusoid_tracking_follows_the_reference_model(beam_loop):
     """Fig. 9 on the beam: tip.y follows 0.4 mm at 0.2 Hz with tip.x = 0; after the start,
     the plant stays within a few % of the amplitude of the reference model's output."""
     mech, design, plant, lim = beam_loop
-    sc = sinusoid(mech.tracked_names, 4e-4, 0.2, H, duration=10.0, axis="y")
+    sc = sinusoid(mech.tracked_names, 4e-4, 0.2, H, duration=10.0, axis="y", lead=0.0)  # no constant segment
     res = run_scenario(sc, design, plant, lim)
     k0 = int(round(5.0 / H))
     err_ref = np.abs(res.y_t[k0:, 1] - res.y_ref[k0:, 1]).max()

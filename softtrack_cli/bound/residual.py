@@ -44,6 +44,8 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import LEVEL_MARGIN
 from ..errors import DesignImpossibleError, InputError, ParameterError
 from ..reduction.types import ReducedModel
 from ..simulate.plant import ImpulsePrefix
@@ -560,7 +562,7 @@ def modelling_error_bound(
     projected: ProjectedTrajectories,
     reduced: ReducedModel,
     *,
-    level_margin: float = 1.0,
+    level_margin: float = LEVEL_MARGIN,
     max_series_points: int = MAX_SERIES_POINTS,
 ) -> ModellingErrorBound:
     """``η``, the workspace level and the error statistics from projected trajectories.

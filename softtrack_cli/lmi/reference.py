@@ -53,11 +53,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import REFERENCE_POLE_FACTOR as POLE_FACTOR
 from ..errors import DesignImpossibleError, InputError
 from ..reduction.types import ReducedModel
 
-#: Factor on the real parts of the reduced model's poles (the authors' toolbox value).
-POLE_FACTOR = 1.5
 #: Relative tolerance under which two real parts count as the same (conjugate pairs).
 DISTINCT_RTOL = 1e-9
 #: Reference model kinds (module docstring); the first is the default.

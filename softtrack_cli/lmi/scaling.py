@@ -21,6 +21,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import REFERENCE_POLE_FACTOR
 from ..reduction.types import ReducedModel
 
 #: Rows whose DC gain is below this fraction of the largest row's are scaled like it
@@ -159,7 +161,7 @@ class PhysicalController:
 
 
 def design_controller_physical(model: ReducedModel, *, reference: str = "model-following",
-                               pole_choice: str = "slowest", pole_factor: float = 1.5,
+                               pole_choice: str = "slowest", pole_factor: float = REFERENCE_POLE_FACTOR,
                                chain: str = "zoh", **options) -> PhysicalController:
     """:func:`~softtrack_cli.lmi.controller.design_controller` on DC-gain-scaled tracked
     outputs, with the reference model and the gains mapped back (module docstring).

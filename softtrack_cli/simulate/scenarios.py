@@ -37,7 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 
 # defaults the config shares, each with its reason: softtrack_cli/defaults.py
-from ..defaults import BEYOND_FACTOR
+from ..defaults import BEYOND_FACTOR, PUSH_AFTER, PUSH_SETTLE, SCENARIO_LEAD
 from ..errors import InputError
 from ..fem.types import MechanicalModel
 from ..lmi.loop import LoopDesign
@@ -143,7 +143,7 @@ def _tip_vector(target, tracked_names, marker: str, what: str) -> np.ndarray:
 
 
 def point_to_point(tracked_names: Sequence[str], targets, h: float, *, hold: float = 2.0,
-                   lead: float = 0.2, marker: str = "tip", name: str = "point-to-point",
+                   lead: float = SCENARIO_LEAD, marker: str = "tip", name: str = "point-to-point",
                    move_time: float | None = None) -> Scenario:
     """Rest for ``lead`` s, then each tip target (m, from rest) held for ``hold`` s.
 
@@ -193,8 +193,8 @@ def point_to_point(tracked_names: Sequence[str], targets, h: float, *, hold: flo
 
 
 def push_on_target(tracked_names: Sequence[str], target, force, h: float, *,
-                   settle: float = 3.0, duration: float = 0.2, after: float = 3.0,
-                   lead: float = 0.2, marker: str = "tip", name: str = "push",
+                   settle: float = PUSH_SETTLE, duration: float = 0.2, after: float = PUSH_AFTER,
+                   lead: float = SCENARIO_LEAD, marker: str = "tip", name: str = "push",
                    move_time: float | None = None) -> Scenario:
     """Reach ``target``, then push once on target: ``force`` for ``duration`` s.
 
@@ -239,7 +239,7 @@ def push_on_target(tracked_names: Sequence[str], target, force, h: float, *,
 
 def sinusoid(tracked_names: Sequence[str], amplitude: float, frequency: float, h: float, *,
              duration: float = 10.0, axis: str = "x", marker: str = "tip",
-             name: str = "sinusoid", lead: float = 0.0) -> Scenario:
+             name: str = "sinusoid", lead: float = SCENARIO_LEAD) -> Scenario:
     """``<marker>.<axis>`` follows ``a sin(2π f t)``, the other tracked outputs 0 (Fig. 9).
 
     Parameters
@@ -271,7 +271,7 @@ def sinusoid(tracked_names: Sequence[str], amplitude: float, frequency: float, h
 
 
 def trajectory_scenario(tracked_names: Sequence[str], axes: Sequence[str], path: np.ndarray,
-                        h: float, *, start_state: tuple | None = None, lead: float = 0.2,
+                        h: float, *, start_state: tuple | None = None, lead: float = SCENARIO_LEAD,
                         lead_in: float = 1.0, name: str = "trajectory", kind: str = "trajectory",
                         amplitude: float | None = None, allow_saturation: bool = False,
                         info: dict | None = None) -> Scenario:
@@ -436,7 +436,7 @@ def robot_scaled_targets(G: np.ndarray, limits: ActuatorLimits, tracked_names: S
 
 def beyond_workspace(tracked_names: Sequence[str], G: np.ndarray, limits: ActuatorLimits,
                      direction, h: float, *, factor: float = BEYOND_FACTOR, hold: float = 3.0,
-                     lead: float = 0.2, marker: str = "tip",
+                     lead: float = SCENARIO_LEAD, marker: str = "tip",
                      name: str = "beyond-workspace") -> Scenario:
     """A target ``factor`` times the linear static reach along ``direction`` (Fig. 10–11).
 
