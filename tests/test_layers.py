@@ -24,9 +24,9 @@ PACKAGE = Path(__file__).resolve().parents[1] / "softtrack_cli"
 
 #: The floors, bottom up: a unit imports only units of its own floor or of a floor below.
 FLOORS: tuple[frozenset[str], ...] = tuple(frozenset(f) for f in (
-    # the ground: errors, units, the terminal, threads and processes, the stage names, the
+    # the ground: errors, the defaults the config shares with the library, units, the terminal, threads and processes, the stage names, the
     # YAML and trajectory readers, the sparse solver, the robot-side runtime controller
-    {"errors", "units", "ui", "threads", "stage_list", "processes", "yaml_load",
+    {"errors", "defaults", "units", "ui", "threads", "stage_list", "processes", "yaml_load",
      "trajectory_io", "linsolve", "runtime"},
     {"mesh"},
     {"fem"},

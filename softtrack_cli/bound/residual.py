@@ -44,9 +44,11 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from ..errors import DesignImpossibleError, InputError
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import LEVEL_MARGIN
+from ..errors import DesignImpossibleError, InputError, ParameterError
 from ..reduction.types import ReducedModel
-from ..model.plant import ImpulsePrefix, ParameterError
+from ..model.plant import ImpulsePrefix
 from ..model.simulator import Simulator
 
 #: B_r counts as rank-deficient when σ_min(B_r)/σ_max(B_r) is below this: projected input
@@ -544,7 +546,7 @@ def modelling_error_bound(
     projected: ProjectedTrajectories,
     reduced: ReducedModel,
     *,
-    level_margin: float = 1.0,
+    level_margin: float = LEVEL_MARGIN,
     max_series_points: int = MAX_SERIES_POINTS,
 ) -> ModellingErrorBound:
     """``η``, the workspace level and the error statistics from projected trajectories.

@@ -27,15 +27,12 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..errors import InputError
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import VERIFY_MARGIN_REL
 from .closed_loop import bounded_blocks, closed_loop_bounded, reduced_state_rows, transformation_T
 from .loop import LoopDesign
 from .verify import Bounded, LMICheck, check_lmi, one_minus
 
-#: Default margin of the (35) re-check, relative to each row: the matrix is scaled exactly by
-#: powers of two to unit-size diagonal (:func:`_row_scaled`) and proved ``≺ −margin·I``.
-#: 1e-10 is above Rump's rounding shift (≈ n²u/2 ≈ 3e-13 at n = 72) and the assembly error
-#: radius, and below what the strictness slack makes (measured: 1e-8 to 1e-6).
-VERIFY_MARGIN_REL = 1e-11
 
 NORMALISATIONS = ("tight", "paper")
 

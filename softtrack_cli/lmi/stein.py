@@ -32,12 +32,11 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import minimize_scalar
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import ALPHA_TOL
 from ..errors import NumericalError
 from .closed_loop import ClosedLoop
 
-#: Default tolerance of the golden-section search on α, relative to α_max = 1 − ρ(G)²: the
-#: radius is flat near its minimum (a 1e-3 change of α moves it by ~1e-6 relative).
-ALPHA_TOL = 1e-3
 #: The α search stays in ``(0, (1 − this) α_max]``. When the slowest mode of G is not excited
 #: by ε or s*, the radius keeps falling as α → α_max while P = Q⁻¹ becomes singular there
 #: (measured on the trunk: α/α_max = 0.9996, cond(P) = 3e6, and the rounding radius of the

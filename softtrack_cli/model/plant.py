@@ -94,17 +94,10 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import ConfigError, InputError
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import DEFAULT_RHO_INF, DEFAULT_SUBSTEPS
+from ..errors import InputError, ParameterError
 from ..linsolve import Factor, factorize
-
-#: Default spectral radius at infinity ρ∞: 0.8 damps the stiff FEM modes to about
-#: 0.8^10 ≈ 0.11 per control period with 10 substeps, while the damping ratio of the modes
-#: below the Nyquist frequency stays within 2 % of the continuous one (tests/test_plant.py).
-DEFAULT_RHO_INF: float = 0.8
-
-#: Default substeps per control period: with h = 0.04 s, Δt = 4 ms puts a 12 Hz mode at
-#: ωΔt ≈ 0.3, where the generalised-α decay-rate error is about 1.5 % (method.md §8 used 10).
-DEFAULT_SUBSTEPS: int = 10
 
 #: Relative symmetry tolerance for M, D, K (they must be symmetric for the SPD factorisation
 #: of S_α; assembly gives exact symmetry up to summation-order rounding).
@@ -140,20 +133,6 @@ GIL_FREE_SOLVE_BACKENDS: frozenset[str] = frozenset({"splu"})
 #: multi-vector kernel for 2–5 columns, and slower from 6 or 7 (the result is the same
 #: sum in the same order either way).
 COLUMN_LOOP_MAX: int = 5
-
-
-class ParameterError(ConfigError, ValueError):
-    """A parameter has an invalid value.
-
-    ``parameter`` is the name of the offending argument exactly as in the function
-    signature (``"duration"``, ``"rho_inf"``, ...), so a caller can map it to its own key
-    path (``bound.duration``). It is a :class:`~softtrack_cli.errors.ConfigError` (exit 2)
-    and a :class:`ValueError`.
-    """
-
-    def __init__(self, parameter: str, message: str) -> None:
-        super().__init__(f"{parameter}: {message}")
-        self.parameter = parameter
 
 
 def generalized_alpha_parameters(rho_inf: float) -> tuple[float, float, float, float]:

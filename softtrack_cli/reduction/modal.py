@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import ConfigError, NumericalError
+from ..errors import NumericalError, ParameterError
 from ..fem.modal import lowest_modes
 from .pod import left_basis_from_effective
 
@@ -85,13 +85,13 @@ class ModalBases:
 def _check_mode_count(k: int, n: int) -> None:
     """The modes asked of the eigensolver for an order: ``1 ≤ k < n``."""
     if not 1 <= k < n:
-        raise ConfigError(f"modal truncation: need 1 ≤ modes < n = {n}, got {k}")
+        raise ParameterError("k", f"modal truncation needs 1 ≤ k < n = {n} modes, got {k}")
 
 
 def _check_order(order) -> int:
     if not isinstance(order, (int, np.integer)) or isinstance(order, bool) or order < 2 or order % 2:
-        raise ConfigError(
-            f"modal truncation: order must be a positive even integer (each mode φ enters "
+        raise ParameterError(
+            "order", f"must be a positive even integer (each mode φ of the modal truncation enters "
             f"in v and in q), got {order!r}"
         )
     return int(order)

@@ -58,7 +58,7 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ConfigError, InputError
+from ..errors import InputError, ParameterError
 from ..fem.types import MechanicalModel, TensionLimits
 from ..lmi.loop import LoopDesign
 from ..model.loads import finite_vector, force_coordinates
@@ -311,7 +311,7 @@ def simulate_closed_loop(
     ------
     InputError
         Inconsistent sizes (design against plant, ``s_star``), an unknown anti-windup mode.
-    ConfigError
+    ParameterError
         ``feedforward=True`` with a design that has none.
     """
     _check_design(design, plant)
@@ -328,8 +328,8 @@ def simulate_closed_loop(
     if feedforward is None:
         feedforward = design.feedforward is not None
     if feedforward and design.feedforward is None:
-        raise ConfigError("feedforward is on but the design has no feedforward matrix N_ff "
-                          "(design the controller with feedforward, or turn it off)")
+        raise ParameterError("feedforward", "on, but the design has no feedforward matrix N_ff "
+                             "(design the controller with feedforward, or turn it off)")
     T = s_star.shape[0]
     h, r, m, p_t = plant.h, design.r, design.m, design.p_t
     n_o = design.n_observer

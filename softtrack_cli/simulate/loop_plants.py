@@ -25,6 +25,8 @@ from typing import Callable, Protocol
 import numpy as np
 import scipy.sparse as sp
 
+# defaults the config shares, each with its reason: softtrack_cli/defaults.py
+from ..defaults import IMPULSE_TOL
 from ..errors import InputError
 from ..fem.types import MechanicalModel
 from ..model.loads import FORCE_SPAN_RTOL, first_load_period, force_coordinates
@@ -34,12 +36,6 @@ from ..reduction.types import ReducedModel
 
 #: Sampling the impulse responses reports progress every this many periods.
 IMPULSE_PROGRESS_EVERY = 25
-
-#: Default truncation of :class:`ImpulseResponsePlant`: the energy of the impulse responses
-#: has fallen to (1e-9)² of its peak, so the neglected tail is ~1e-9 of the peak response
-#: (far below the 0.1 mm = 1e-2 relative accuracy tracking is judged at, and below the
-#: truncation error of the integrator itself).
-IMPULSE_TOL = 1e-9
 
 #: Default longest impulse response, in periods (200 s at 25 Hz): a 1 % damped 1 Hz mode
 #: decays to 1e-9 in 330 s, beyond this; such a plant is refused, not truncated.

@@ -10,6 +10,19 @@ import numpy as np
 from ..config import PipelineConfig
 from ..stage_list import STAGE_HELP
 from . import Stage, StageContext, StageOutput, config_error, register
+from .parameters import parameter_keys, same_names
+
+
+#: The config key of each parameter of the sampling, the plant, η and the workspace that is
+#: not the ``bound`` key of the same name (:func:`compute` adds those).
+BOUND_KEYS: dict[str, str] = {
+    "h": "assemble -> h",
+    "tension_min": "assemble -> actuation -> tension_min",
+    "tension_max": "assemble -> actuation -> tension_max",
+    "pretension": "assemble -> actuation -> pretension",
+    "substeps": "plant -> substeps",
+    "rho_inf": "plant -> rho_inf",
+}
 
 
 def _upstream(config: PipelineConfig) -> tuple[str, ...]:
@@ -24,7 +37,7 @@ def compute(ctx: StageContext) -> StageOutput:
     from ..codecs.impulse import IMPULSE_GROUP, impulse_to_payload
     from ..codecs.model import sampled_from_artifact
     from ..codecs.reduced import reduced_from_payload
-    from ..model.plant import AccuratePlant, ParameterError
+    from ..model.plant import AccuratePlant
 
     section, plant_cfg = ctx.config.bound, ctx.config.plant
     sampled = sampled_from_artifact(ctx.inputs["assemble"])
@@ -39,9 +52,10 @@ def compute(ctx: StageContext) -> StageOutput:
         raise config_error("bound -> body_length", "required when the model comes from files (no mesh)")
     if section.f_max is not None and section.f_max > 0.5 / h:
         raise config_error("bound -> f_max", f"above the Nyquist frequency {0.5 / h:g} Hz of assemble.h")
-    box = TensionBox(mech.tension_min, mech.tension_max, mech.pretension)
+    keys = {**same_names("bound", type(section).model_fields), **BOUND_KEYS}
     with ctx.reporter.progress("bound") as progress:
-        try:
+        with parameter_keys(keys):
+            box = TensionBox(mech.tension_min, mech.tension_max, mech.pretension)
             excitation = workspace_inputs(
                 box, h, section.duration, corners=section.corners, max_corners=section.max_corners,
                 n_random=section.n_random, hold_time=section.hold_time, n_chirp=section.n_chirp,
@@ -51,22 +65,23 @@ def compute(ctx: StageContext) -> StageOutput:
                 simulator = AccuratePlant.from_mechanical(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
             else:
                 simulator = sampled.design_system()
-        except ParameterError as exc:
-            raise config_error(f"bound -> {exc.parameter}", str(exc)) from None
         progress("simulating", 0.1)
         try:
-            projected = simulate_projected(
-                simulator, excitation.inputs, reduced, mech.C_m, mech.C_t, method=section.method,
-                progress=lambda msg, f: progress(msg, 0.1 + 0.75 * f),
-            )
+            with parameter_keys(keys):
+                projected = simulate_projected(
+                    simulator, excitation.inputs, reduced, mech.C_m, mech.C_t, method=section.method,
+                    progress=lambda msg, f: progress(msg, 0.1 + 0.75 * f),
+                )
         finally:
             if hasattr(simulator, "close"):
                 simulator.close()  # the accurate plant's worker threads, if it started any
         progress("η and c", 0.9)
-        bound = modelling_error_bound(projected, reduced, level_margin=section.level_margin)
+        with parameter_keys(keys):
+            bound = modelling_error_bound(projected, reduced, level_margin=section.level_margin)
         try:
-            ws = tip_workspace(mech.K, mech.H, mech.C_m, mech.measured_names, excitation.inputs, body_length,
-                               marker=section.marker, trajectory_outputs=projected.measured, box=box)
+            with parameter_keys(keys):
+                ws = tip_workspace(mech.K, mech.H, mech.C_m, mech.measured_names, excitation.inputs, body_length,
+                                   marker=section.marker, trajectory_outputs=projected.measured, box=box)
         except (KeyError, ValueError) as exc:
             raise config_error("bound -> marker", str(exc)) from None
 
