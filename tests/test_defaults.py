@@ -15,7 +15,8 @@ from softtrack_cli.bound import residual, sampling
 from softtrack_cli.lmi import certificate, controller, fullorder, observer, reference, scaling
 from softtrack_cli.mesh.trunk import TrunkParams
 from softtrack_cli.reduction import bt, irka, norms, order, prereduce
-from softtrack_cli.simulate import closed_loop, plant, scenarios
+from softtrack_cli.model import plant
+from softtrack_cli.simulate import closed_loop, loop_plants, scenarios
 
 #: (config model, key, the library function, its parameter): the config key's default must be
 #: the keyword default of that parameter, one object.
@@ -83,7 +84,7 @@ def test_the_drifted_defaults_are_the_cli_values():
 
 def test_impulse_tol_is_the_impulse_plant_default():
     # ImpulseResponsePlant.from_plant(tol=None) reads the constant at call time
-    assert config.SimulateSection.model_fields["impulse_tol"].default is closed_loop.IMPULSE_TOL is defaults.IMPULSE_TOL
+    assert config.SimulateSection.model_fields["impulse_tol"].default is loop_plants.IMPULSE_TOL is defaults.IMPULSE_TOL
 
 
 def test_the_trunk_geometry_defaults_are_the_generator_defaults():
