@@ -551,8 +551,18 @@ class BoundSection(_Section):
     tensions and chirps, all within ``[tension_min, tension_max]`` of ``assemble.actuation``.
     """
 
-    plant: Literal["accurate", "design"] = Field(
-        "accurate", description="simulate the accurate plant (default) or the backward-Euler design model (the paper's)"
+    plant: Literal["accurate", "design", "nonlinear"] = Field(
+        "accurate", description="simulate the accurate plant (default), the backward-Euler design model (the paper's), "
+        "or the nonlinear robot (the corotational plant, method.md §10: η and c then include the nonlinearity; "
+        "needs the mesh)"
+    )
+    nonlinear_substeps: int | None = Field(
+        None, ge=1, le=1000, description="with plant 'nonlinear': generalised-α substeps per period (ρ∞ of the plant "
+        "section); null: simulate/nonlinear_plant.py DEFAULT_NONLINEAR_SUBSTEPS (5)"
+    )
+    workers: int | None = Field(
+        None, ge=0, le=256, description="with plant 'nonlinear': worker processes that integrate the trajectories "
+        "(0: in the stage's own process); null: bound/nonlinear.py default_workers (the cores, at most 2)"
     )
     duration: PositiveFloat = Field(10.0, description="length of each trajectory, s")
     corners: bool = Field(True, description="include steps to the corners of the tension box")
@@ -580,6 +590,9 @@ class BoundSection(_Section):
             raise ValueError("no trajectories: enable corners or set n_random or n_chirp > 0")
         if self.f_max is not None and self.f_max <= self.f_min:
             raise ValueError("f_max must be above f_min")
+        if self.plant != "nonlinear" and (self.nonlinear_substeps is not None or self.workers is not None):
+            raise ValueError("'nonlinear_substeps' and 'workers' are for the nonlinear plant: set plant: nonlinear, "
+                             "or leave them out")
         return self
 
 

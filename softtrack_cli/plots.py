@@ -207,6 +207,36 @@ def plot_eps_series(path: Path, time: np.ndarray, eps_norm: np.ndarray, eta: flo
     return _save(fig, path)
 
 
+def plot_eps_reach(path: Path, curves: Mapping[str, object], etas: Mapping[str, float] | None = None) -> Path:
+    """‖ε_k‖ against the tip's distance from rest, per distance bin (method.md §4).
+
+    Parameters
+    ----------
+    curves : mapping label → EpsilonReach
+        One curve per plant (:func:`softtrack_cli.bound.reach.eps_against_reach`): the largest
+        ‖ε‖ of each bin (solid, dots) and its 95th percentile (dashed), at the bin centres, mm.
+    etas : mapping label → float, optional
+        η of each plant, drawn as a dotted horizontal line in the curve's colour.
+    """
+    fig = _new_figure((7, 4))
+    ax = fig.subplots()
+    for i, (label, reach) in enumerate(curves.items()):
+        colour = f"C{i}"
+        d = 1e3 * np.asarray(reach.centres)
+        ax.plot(d, reach.eps_max, "o-", color=colour, ms=3, lw=1.2, label=f"{label}: max per bin")
+        ax.plot(d, reach.eps_p95, "--", color=colour, lw=0.9, label=f"{label}: 95th percentile")
+        if etas and label in etas:
+            ax.axhline(etas[label], color=colour, ls=":", lw=0.8, label=f"{label}: η = {etas[label]:.3g}")
+    ax.set_xlabel("tip distance from rest (mm)")
+    ax.set_ylabel("‖ε_k‖")
+    ax.set_xlim(left=0)
+    ax.set_ylim(bottom=0)
+    _title(ax, "unmatched modelling error against the reach")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
 def plot_workspace(path: Path, workspace) -> Path:
     """The reachable marker positions in the x–y plane (static and along trajectories), cm."""
     fig = _new_figure((5, 5))

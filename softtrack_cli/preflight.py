@@ -19,7 +19,7 @@ the reduced order, and so:
 - **the sampling period**: ``assemble.h`` far above the time a stress wave takes to cross the
   body samples no dynamics (:data:`MAX_PERIOD_WAVE_TRANSITS`), and one so small that a bound
   trajectory takes millions of samples cannot be computed;
-- **the nonlinear robot**: ``simulate.nonlinear`` needs the mesh (the corotational plant has
+- **the nonlinear robot**: ``simulate.nonlinear`` and ``bound.plant: nonlinear`` need the mesh (the corotational plant has
   no geometry to rotate in a model from matrix files).
 
 Each refusal names the key to change; all of them are reported at once (exit 2).
@@ -145,6 +145,12 @@ def refusals(config: PipelineConfig) -> list[Refusal]:
         reason = not_covered(config)
         if reason is not None:
             out.append(Refusal("simulate -> nonlinear", reason))
+    if config.bound.plant == "nonlinear":
+        from .stages.nonlinear_setup import not_covered
+
+        reason = not_covered(config)
+        if reason is not None:
+            out.append(Refusal("bound -> plant", reason))
     return out
 
 

@@ -87,24 +87,30 @@ def compute(ctx: StageContext) -> StageOutput:
             )
             if section.plant == "accurate":
                 simulator = AccuratePlant.from_mechanical(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
-            else:
+            elif section.plant == "design":
                 simulator = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
         except ParameterError as exc:
             raise config_error(f"bound -> {exc.parameter}", str(exc)) from None
         progress("simulating", 0.1)
-        try:
-            projected = simulate_projected(
-                simulator, excitation.inputs, reduced, mech.C_m, mech.C_t, method=section.method,
-                progress=lambda msg, f: progress(msg, 0.1 + 0.75 * f),
-            )
-        finally:
-            if hasattr(simulator, "close"):
-                simulator.close()  # the accurate plant's worker threads, if it started any
+        nonlinear_stats = None
+        if section.plant == "nonlinear":
+            projected, nonlinear_stats = _nonlinear_projected(
+                ctx, mech, h, reduced, excitation.inputs, lambda msg, f: progress(msg, 0.1 + 0.75 * f))
+        else:
+            try:
+                projected = simulate_projected(
+                    simulator, excitation.inputs, reduced, mech.C_m, mech.C_t, method=section.method,
+                    progress=lambda msg, f: progress(msg, 0.1 + 0.75 * f),
+                )
+            finally:
+                if hasattr(simulator, "close"):
+                    simulator.close()  # the accurate plant's worker threads, if it started any
         progress("η and c", 0.9)
         bound = modelling_error_bound(projected, reduced, level_margin=section.level_margin)
         try:
             ws = tip_workspace(mech.K, mech.H, mech.C_m, mech.measured_names, excitation.inputs, body_length,
                                marker=section.marker, trajectory_outputs=projected.measured, box=box)
+            reach = _eps_reach(projected, reduced, mech.measured_names, section.marker)
         except (KeyError, ValueError) as exc:
             raise config_error("bound -> marker", str(exc)) from None
 
@@ -123,7 +129,9 @@ def compute(ctx: StageContext) -> StageOutput:
                          "tracked_abs": float(bound.tracked_error_abs), "tracked_rel": float(bound.tracked_error_rel)},
         "eps_norm_series": bound.eps_norm_series, "series_time": bound.series_time,
         "n_trajectories": int(bound.n_trajectories), "n_steps": int(bound.n_steps),
-        "plant": section.plant, "substeps": int(plant_cfg.substeps), "rho_inf": float(plant_cfg.rho_inf),
+        "plant": section.plant, "rho_inf": float(plant_cfg.rho_inf),
+        "substeps": int(plant_cfg.substeps if nonlinear_stats is None else nonlinear_stats["plant_substeps"]),
+        "eps_reach": dict(reach.as_dict(), marker=section.marker),
         "workspace": {
             "marker": ws.marker, "static_points": ws.static_points, "trajectory_points": ws.trajectory_points,
             "extent_cm": np.asarray(ws.extent_cm), "radius_m": float(ws.radius),
@@ -132,6 +140,11 @@ def compute(ctx: StageContext) -> StageOutput:
             "corner_radius_m": float(ws.corner_radius) if ws.corner_radius is not None else float("nan"),
         },
     }
+    timings: dict[str, float] = {}
+    if nonlinear_stats is not None:
+        cpu = nonlinear_stats.pop("batch_cpu_s")  # timings are not results (same inputs, same bytes)
+        timings.update({f"nonlinear_batch_{i:03d}_cpu_s": t for i, t in enumerate(cpu)}, nonlinear_cpu_s=sum(cpu))
+        payload["nonlinear"] = dict(nonlinear_stats)
     if projected.impulse is not None:
         # the cable columns' impulse response on the accurate plant: stage simulate continues it
         payload["cable_impulse"] = impulse_payload(projected.impulse)
@@ -142,11 +155,26 @@ def compute(ctx: StageContext) -> StageOutput:
         plot_workspace(ctx.out_dir / "bound_workspace.png", ws)
         return plot_eps_series(ctx.out_dir / "bound_eps.png", bound.series_time, bound.eps_norm_series, bound.eta)
 
+    def reach_plot() -> Path:
+        from ..plots import plot_eps_reach
+
+        label = f"{section.plant} plant"
+        return plot_eps_reach(ctx.out_dir / "bound_eps_reach.png", {label: reach}, {label: bound.eta})
+
+    def write_yaml() -> Path:
+        return _write_bound_yaml(ctx, payload)
+
     def summary(reporter) -> None:
         reporter.info(
             f"bound: {bound.n_trajectories} trajectories × {bound.n_steps} steps on the "
-            f"{'accurate plant (generalised-α, %d substeps, ρ∞ = %g)' % (plant_cfg.substeps, plant_cfg.rho_inf) if section.plant == 'accurate' else 'backward-Euler design model'}"
+            f"{_plant_words(section.plant, payload['substeps'], plant_cfg.rho_inf)}"
         )
+        if nonlinear_stats is not None:
+            st = nonlinear_stats
+            reporter.info(
+                f"bound: nonlinear plant on {st['workers']} worker(s), {st['batches']} batches: "
+                f"{st['iterations'] / max(st['substeps'], 1):.2f} solves per substep, {st['refactorisations']} "
+                f"refactorisations, {st['subdivisions']} subdivided substeps, {st['line_searches']} line searches")
         reporter.table(
             "modelling error (57)–(58)",
             ["η = max‖ε‖", "max‖x‖", "max‖x_r‖", "c", "output error (measured)", "output error (tracked)"],
@@ -165,7 +193,79 @@ def compute(ctx: StageContext) -> StageOutput:
             f"quasi-static {100 * ws.static_radius_fraction * body_length:.2f} cm = {100 * ws.static_radius_fraction:.1f} %"
         )
 
-    return StageOutput(payload=payload, summary=summary, side_files=[plots])
+        _report_reach(reporter, reach, section.marker)
+
+    return StageOutput(payload=payload, summary=summary, side_files=[write_yaml, plots, reach_plot], timings=timings)
+
+
+def _plant_words(plant: str, substeps: int, rho_inf: float) -> str:
+    if plant == "accurate":
+        return f"accurate plant (generalised-α, {substeps} substeps, ρ∞ = {rho_inf:g})"
+    if plant == "nonlinear":
+        return f"nonlinear robot (corotational, generalised-α, {substeps} substeps, ρ∞ = {rho_inf:g})"
+    return "backward-Euler design model"
+
+
+def _nonlinear_projected(ctx: StageContext, mech, h: float, reduced, inputs, progress):
+    """Bound's trajectories on the corotational plant (``bound.plant: nonlinear``, method.md §4, §10).
+
+    Returns the projected trajectories and the solver's work (with ``plant_substeps``).
+    Refuses a model without a mesh (exit 2); a Newton failure or a missing equilibrium is a
+    NumericalError located at ``bound -> plant`` (exit 3).
+    """
+    from ..bound.nonlinear import NonlinearPlantSpec, simulate_projected_nonlinear
+    from ..errors import NumericalError
+    from ..fem.corotational import solve_equilibrium
+    from ..simulate.nonlinear_plant import DEFAULT_NONLINEAR_SUBSTEPS
+    from .mesh_stage import body_from_artifact
+    from .nonlinear_setup import covered, nonlinear_body
+
+    section = ctx.config.bound
+    covered(ctx.config, "bound -> plant")
+    body = nonlinear_body(ctx.config, body_from_artifact(ctx.inputs["mesh"]), mech)
+    substeps = section.nonlinear_substeps or DEFAULT_NONLINEAR_SUBSTEPS
+    try:
+        equilibrium = solve_equilibrium(body, mech.pretension, start=mech.equilibrium)
+    except NumericalError as exc:
+        raise NumericalError(f"[bound -> plant] the nonlinear plant has no equilibrium under the pretension "
+                             f"and gravity: {exc}") from None
+    spec = NonlinearPlantSpec(body, mech, h, int(substeps), float(ctx.config.plant.rho_inf), equilibrium)
+    try:
+        projected, stats = simulate_projected_nonlinear(spec, inputs, reduced, workers=section.workers,
+                                                        progress=progress)
+    except NumericalError as exc:
+        raise NumericalError(f"[bound -> plant] the nonlinear plant (bound's {exc}); nothing was written") from None
+    return projected, dict(stats, plant_substeps=int(substeps))
+
+
+def _eps_reach(projected, reduced, names, marker: str):
+    """‖ε_k‖ against the tip's distance from rest (:mod:`softtrack_cli.bound.reach`)."""
+    from ..bound.reach import eps_against_reach, eps_norms, tip_distance
+
+    return eps_against_reach(eps_norms(projected, reduced), tip_distance(projected.measured, names, marker))
+
+
+def _report_reach(reporter, reach, marker: str) -> None:
+    rows = [[f"{1e3 * lo:.3g}–{1e3 * hi:.3g}", int(n), "—" if n == 0 else f"{mx:.4g}", "—" if n == 0 else f"{p:.4g}"]
+            for lo, hi, n, mx, p in zip(reach.edges[:-1], reach.edges[1:], reach.count, reach.eps_max, reach.eps_p95)]
+    reporter.table(f"‖ε_k‖ against the {marker}'s distance from rest", ["distance (mm)", "steps", "max ‖ε‖",
+                                                                      "95th percentile"], rows)
+
+
+def _write_bound_yaml(ctx: StageContext, payload: dict) -> Path:
+    """``bound.yaml``: η, c, the plant, the ε-against-reach table and the solver's work."""
+    from .. import __version__
+    from ..artifacts import write_text_atomic
+    from .certify_stage import _yaml
+
+    keys = ("plant", "substeps", "rho_inf", "eta", "workspace_level", "level_margin", "max_state_norm",
+            "max_reduced_state_norm", "n_trajectories", "n_steps", "output_error", "eps_reach", "nonlinear")
+    record = {k: payload[k] for k in keys if k in payload}
+    record["provenance"] = {name: art.content_hash for name, art in sorted(ctx.inputs.items())}
+    record["tool_version"] = __version__
+    path = ctx.out_dir / "bound.yaml"
+    write_text_atomic(path, _yaml(record))
+    return path
 
 
 register(
