@@ -35,7 +35,7 @@ def _upstream(config: PipelineConfig) -> tuple[str, ...]:
 
 
 def compute(ctx: StageContext) -> StageOutput:
-    from ..lmi.certificate import certify_iss, verdict
+    from ..lmi.certificate import certify_iss
     from ..lmi.fullorder import full_order_spectral_radius
     from ..model.descriptor import DescriptorModel, DiscreteSystem
     from ..simulate.closed_loop import ActuatorLimits
@@ -98,8 +98,7 @@ def compute(ctx: StageContext) -> StageOutput:
                 chk = check_on_model(design, other, h, shaped, limits, name=om["name"],
                                      method=cfg.spectral_method, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
                 checks.append((om, chk))
-    decision = verdict(iss, rho_design.spectral_radius, rho_robot.spectral_radius, eta_plant == "accurate",
-                       {om["name"]: chk.spectral_radius for om, chk in checks})
+    decision, covers = _decide(iss, rho_design, rho_robot, eta_plant, c, checks)
     ver = iss.verification
 
     def check(c_) -> dict[str, Any]:
@@ -112,6 +111,8 @@ def compute(ctx: StageContext) -> StageOutput:
     record: dict[str, Any] = {
         "verdict": decision.level,
         "certified_for_robot": bool(decision.certified_for_robot),
+        "certified_for_nonlinear_robot": bool(covers.nonlinear_robot),
+        "statement": covers.statement,
         "reasons": list(decision.reasons),
         "iss": {
             "feasible": bool(iss.feasible), "proved": bool(iss.proved), "certified": bool(iss.certified),
@@ -232,11 +233,8 @@ def compute(ctx: StageContext) -> StageOutput:
                             "push recovered (s)", "sine RMS"], rows)
         reporter.info(f"certify: output reconstruction error {100 * record['output_error_tracked_rel']:.3g} % (tracked) "
                       f"beside η (method.md §4); η measured on the {eta_plant} plant")
-        if decision.certified_for_robot:
-            on = "".join(f", {om['name']}" for om, _ in checks)
-            reporter.info(f"certify: CERTIFIED for the robot (accurate full-order plant{on})")
-        else:
-            reporter.info(f"certify: NOT certified for the robot (level: {decision.level})")
+        reporter.info(f"certify: {covers.statement}")
+        if not decision.certified_for_robot:
             for why in decision.reasons:
                 reporter.info(f"  - {why}")
 
@@ -244,6 +242,18 @@ def compute(ctx: StageContext) -> StageOutput:
         f"certify: not certified for the robot ({decision.level}): " + "; ".join(decision.reasons)
     )
     return StageOutput(payload=payload, summary=summary, side_files=[write_yaml, plot], failure=failure)
+
+
+def _decide(iss, rho_design, rho_robot, eta_plant: str, c: float, checks):
+    """The verdict and what it covers (:mod:`softtrack_cli.lmi.coverage`): η from the nonlinear
+    plant covers the robot as η from the accurate plant does, and the words say which."""
+    from ..lmi.certificate import verdict
+    from ..lmi.coverage import ROBOT_ETA_PLANTS, coverage
+
+    others = {om["name"]: chk.spectral_radius for om, chk in checks}
+    decision = verdict(iss, rho_design.spectral_radius, rho_robot.spectral_radius, eta_plant in ROBOT_ETA_PLANTS,
+                       others)
+    return decision, coverage(decision, eta_plant, c, rho_robot.spectral_radius, list(others))
 
 
 def _robot_radius(design, mech, h, cfg, plant_cfg):
