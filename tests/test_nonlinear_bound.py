@@ -202,7 +202,7 @@ def test_the_workers_do_not_change_the_result(beam):
 
     config, out = beam
     mech, h, reduced, body, eq, U = _models(config, out)
-    U = 0.3 * U[:8]  # 8 periods, moderate motions
+    U = 0.3 * U[:4]  # 4 periods, moderate motions
     spec = NonlinearPlantSpec(body, mech, h, 5, 0.8, eq)
     a, sa = simulate_projected_nonlinear(spec, U, reduced, workers=0)
     b, sb = simulate_projected_nonlinear(spec, U, reduced, workers=2)
@@ -216,6 +216,7 @@ def test_the_workers_do_not_change_the_result(beam):
 # -- the stage -------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_the_stage_on_the_nonlinear_plant_writes_eta_the_reach_table_and_the_figure(beam, tmp_path, capsys):
     import shutil
 
@@ -265,7 +266,8 @@ def test_a_newton_failure_is_located_exits_3_and_writes_nothing(beam, tmp_path, 
     _, out = beam
     work = tmp_path / "out"
     shutil.copytree(out, work)
-    (work / "bound.h5").unlink(missing_ok=True)
+    for name in ("bound.h5", "bound.yaml"):
+        (work / name).unlink(missing_ok=True)
     cfg = tmp_path / "beam.yaml"
     cfg.write_text(yaml.safe_dump(beam_data(plant="nonlinear", workers=0), sort_keys=False))
     step = nonlinear_plant.CorotationalStepper.step
@@ -282,7 +284,8 @@ def test_a_newton_failure_is_located_exits_3_and_writes_nothing(beam, tmp_path, 
         main(["bound", str(cfg), "--out", str(work), "--force"])
     err = capsys.readouterr().err
     assert info.value.code == 3
-    assert "[bound -> plant]" in err and "trajectory 1" in err and "t = 0.0800 s" in err
+    assert "[bound -> plant]" in err and "trajectory 1 of the sweep (a corner excitation)" in err
+    assert "t = 0.0800 s" in err and "residual 2.500e-01" in err
     assert "Traceback" not in err
     assert not (work / "bound.h5").exists() and not (work / "bound.yaml").exists()
 

@@ -155,8 +155,10 @@ def _run_batch(plant, U: np.ndarray, Wt: np.ndarray, first: int) -> dict:
             xr[t] = Wt @ x
             norm[t] = np.linalg.norm(x, axis=0)
             ym[t], yt[t] = y_m, y_t
-    except NewtonFailure as exc:
-        raise NonlinearBoundFailure(first + exc.column, str(exc)) from None
+    except NewtonFailure as exc:  # its column is the batch's: name the sweep's trajectory instead
+        raise NonlinearBoundFailure(first + exc.column, (
+            f"Newton's iteration did not converge at t = {exc.time:.4f} s (relative residual {exc.residual:.3e}); "
+            f"worst element {exc.element}: {exc.detail}")) from None
     after = plant.stepper.stats.as_dict()
     stats = {key: after[key] - before[key] for key in ("substeps", "iterations", "refactorisations",
                                                        "line_searches", "subdivisions")}

@@ -95,7 +95,7 @@ def compute(ctx: StageContext) -> StageOutput:
         nonlinear_stats = None
         if section.plant == "nonlinear":
             projected, nonlinear_stats = _nonlinear_projected(
-                ctx, mech, h, reduced, excitation.inputs, lambda msg, f: progress(msg, 0.1 + 0.75 * f))
+                ctx, mech, h, reduced, excitation, lambda msg, f: progress(msg, 0.1 + 0.75 * f))
         else:
             try:
                 projected = simulate_projected(
@@ -206,14 +206,14 @@ def _plant_words(plant: str, substeps: int, rho_inf: float) -> str:
     return "backward-Euler design model"
 
 
-def _nonlinear_projected(ctx: StageContext, mech, h: float, reduced, inputs, progress):
+def _nonlinear_projected(ctx: StageContext, mech, h: float, reduced, excitation, progress):
     """Bound's trajectories on the corotational plant (``bound.plant: nonlinear``, method.md §4, §10).
 
     Returns the projected trajectories and the solver's work (with ``plant_substeps``).
     Refuses a model without a mesh (exit 2); a Newton failure or a missing equilibrium is a
     NumericalError located at ``bound -> plant`` (exit 3).
     """
-    from ..bound.nonlinear import NonlinearPlantSpec, simulate_projected_nonlinear
+    from ..bound.nonlinear import NonlinearBoundFailure, NonlinearPlantSpec, simulate_projected_nonlinear
     from ..errors import NumericalError
     from ..fem.corotational import solve_equilibrium
     from ..simulate.nonlinear_plant import DEFAULT_NONLINEAR_SUBSTEPS
@@ -231,10 +231,14 @@ def _nonlinear_projected(ctx: StageContext, mech, h: float, reduced, inputs, pro
                              f"and gravity: {exc}") from None
     spec = NonlinearPlantSpec(body, mech, h, int(substeps), float(ctx.config.plant.rho_inf), equilibrium)
     try:
-        projected, stats = simulate_projected_nonlinear(spec, inputs, reduced, workers=section.workers,
+        projected, stats = simulate_projected_nonlinear(spec, excitation.inputs, reduced, workers=section.workers,
                                                         progress=progress)
+    except NonlinearBoundFailure as exc:
+        j = exc.trajectory
+        raise NumericalError(f"[bound -> plant] the nonlinear plant failed on trajectory {j} of the sweep (a "
+                             f"{excitation.kinds[j]} excitation): {str(exc).split(': ', 1)[1]}; nothing was written") from None
     except NumericalError as exc:
-        raise NumericalError(f"[bound -> plant] the nonlinear plant (bound's {exc}); nothing was written") from None
+        raise NumericalError(f"[bound -> plant] the nonlinear plant: {exc}; nothing was written") from None
     return projected, dict(stats, plant_substeps=int(substeps))
 
 
