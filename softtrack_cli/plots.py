@@ -227,10 +227,16 @@ def plot_eps_reach(path: Path, curves: Mapping[str, object], etas: Mapping[str, 
         ax.plot(d, reach.eps_p95, "--", color=colour, lw=0.9, label=f"{label}: 95th percentile")
         if etas and label in etas:
             ax.axhline(etas[label], color=colour, ls=":", lw=0.8, label=f"{label}: η = {etas[label]:.3g}")
+    values = np.concatenate([np.asarray(r.eps_max, float) for r in curves.values()] or [np.zeros(0)])
+    values = values[np.isfinite(values) & (values > 0)]
     ax.set_xlabel("tip distance from rest (mm)")
     ax.set_ylabel("‖ε_k‖")
     ax.set_xlim(left=0)
-    ax.set_ylim(bottom=0)
+    if values.size and values.max() > 100 * values.min():  # curves decades apart: both visible on a log axis
+        ax.set_yscale("log")
+        _plain_log_labels(ax.yaxis)
+    else:
+        ax.set_ylim(bottom=0)
     _title(ax, "unmatched modelling error against the reach")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
