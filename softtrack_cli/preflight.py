@@ -151,16 +151,10 @@ def refusals(config: PipelineConfig) -> list[Refusal]:
         if tr.kind == "sine" and tr.frequency >= nyq:
             out.append(Refusal(f"simulate -> trajectories -> [{i}] ({tr.name}) -> frequency",
                                f"{tr.frequency:g} Hz is not below the Nyquist frequency {nyq:g} Hz"))
-    if sim.nonlinear:
-        reason = not_covered(config)
+    for wanted, key in ((sim.nonlinear, "simulate -> nonlinear"), (config.bound.plant == "nonlinear", "bound -> plant")):
+        reason = not_covered(config) if wanted else None
         if reason is not None:
-            out.append(Refusal("simulate -> nonlinear", reason))
-    if config.bound.plant == "nonlinear":
-        from .stages.nonlinear_setup import not_covered
-
-        reason = not_covered(config)
-        if reason is not None:
-            out.append(Refusal("bound -> plant", reason))
+            out.append(Refusal(key, reason))
     return out
 
 
