@@ -248,6 +248,45 @@ def _in_physical_range(value: float, bounds: tuple[float, float], what: str, uni
     return value
 
 
+class MaterialUncertainty(_Section):
+    """Relative bounds of an uncertain material (method.md §4b; softtrack_cli/model/uncertainty.py).
+
+    Each key given is a relative bound ``δ`` in (0, 1): the parameter may be anywhere in
+    ``[(1 − δ) p, (1 + δ) p]`` about this section's value. Stage ``bound`` measures η at the
+    box's ``2^k`` vertices (the η the certificate rests on is the largest), and ``certify``
+    checks the full-order loop at each (the verdict covers the box). The key lives in
+    ``material`` because the parameters it bounds do; it is not part of the model ``assemble``
+    builds (changing it rebuilds nothing but the vertices). The vertices are samples of the
+    box, not a proof over its interior.
+    """
+
+    young_modulus: float | None = Field(
+        None, gt=0, lt=1, description="δ_E: Young's modulus within (1 ± δ_E) E, e.g. 0.2 (between casts)")
+    damping_ratio: float | None = Field(
+        None, gt=0, lt=1, description="δ_ζ: the damping within (1 ± δ_ζ) (ζ, or both Rayleigh coefficients "
+        "when they are given), e.g. 0.5")
+    density: float | None = Field(
+        None, gt=0, lt=1, description="δ_ρ: the density (or total_mass) within (1 ± δ_ρ)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _null_is_not_given(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            return {k: v for k, v in data.items() if v is not None}
+        return data
+
+    @model_validator(mode="after")
+    def _some_bound(self) -> "MaterialUncertainty":
+        if not self.bounds():
+            raise ValueError("give a relative bound for at least one of young_modulus, damping_ratio, density "
+                             "(or leave material.uncertainty out)")
+        return self
+
+    def bounds(self) -> dict[str, float]:
+        """The bounds given, by parameter name."""
+        return {k: float(v) for k, v in self.model_dump().items() if v is not None}
+
+
 class MaterialSection(_Section):
     """Linear elastic material with Rayleigh damping ``D = a_M M + a_K K``.
 
@@ -283,6 +322,9 @@ class MaterialSection(_Section):
         description="two 1-based mode numbers where ζ is met; (1, 3) is the first and second "
         "bending mode of a body whose bending modes come in pairs (trunk, square beam)",
     )
+    uncertainty: MaterialUncertainty | None = Field(
+        None, description="relative bounds of an uncertain material, e.g. {young_modulus: 0.2, damping_ratio: 0.5}: "
+        "bound and certify cover the box's vertices (method.md §4b)")
 
     @model_validator(mode="before")
     @classmethod
@@ -1241,7 +1283,10 @@ class PipelineConfig(_Section):
     def section(self, *names: str) -> dict[str, Any]:
         """The named sections as plain JSON-able dicts (what provenance hashes)."""
         dumped = self.model_dump(mode="json", by_alias=True)
-        return {name: dumped[name] for name in names}
+        # the material box is not part of the model: mesh and assemble do not depend on it,
+        # the stages that measure and check the box name it as "material.uncertainty"
+        uncertainty = dumped["material"].pop("uncertainty", None)
+        return {name: uncertainty if name == "material.uncertainty" else dumped[name] for name in names}
 
 
 def _format_loc(loc: tuple[Any, ...]) -> str:
