@@ -61,8 +61,7 @@ def compute(ctx: StageContext) -> StageOutput:
     from ..bound.residual import modelling_error_bound, simulate_projected
     from ..bound.sampling import TensionBox, workspace_inputs
     from ..bound.workspace import tip_workspace
-    from ..model.descriptor import DescriptorModel, DiscreteSystem
-    from ..simulate.plant import AccuratePlant, ParameterError
+    from ..simulate.plant import ParameterError
     from .assemble_stage import mechanical_from_artifact
 
     section, plant_cfg = ctx.config.bound, ctx.config.plant
@@ -85,10 +84,7 @@ def compute(ctx: StageContext) -> StageOutput:
                 n_random=section.n_random, hold_time=section.hold_time, n_chirp=section.n_chirp,
                 f_min=section.f_min, f_max=section.f_max, seed=section.seed,
             )
-            if section.plant == "accurate":
-                simulator = AccuratePlant.from_mechanical(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
-            else:
-                simulator = DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
+            simulator = _simulator(ctx.config, mech, h, scheme)
         except ParameterError as exc:
             raise config_error(f"bound -> {exc.parameter}", str(exc)) from None
         progress("simulating", 0.1)
@@ -102,17 +98,21 @@ def compute(ctx: StageContext) -> StageOutput:
                 simulator.close()  # the accurate plant's worker threads, if it started any
         progress("η and c", 0.9)
         bound = modelling_error_bound(projected, reduced, level_margin=section.level_margin)
+        vertices = _box_bounds(ctx, mech, reduced, excitation.inputs, lambda msg, f: progress(msg, 0.9 + 0.09 * f))
         try:
             ws = tip_workspace(mech.K, mech.H, mech.C_m, mech.measured_names, excitation.inputs, body_length,
                                marker=section.marker, trajectory_outputs=projected.measured, box=box)
         except (KeyError, ValueError) as exc:
             raise config_error("bound -> marker", str(exc)) from None
 
+    # the η and c the certificate rests on: over the material box when there is one (method.md §4b)
+    eta, level, rests_on = _box_eta(bound, vertices)
     payload: dict[str, Any] = {
-        "eta": float(bound.eta),
+        "eta": eta,
         "max_state_norm": float(bound.max_state_norm),
         "max_reduced_state_norm": float(bound.max_reduced_state_norm),
-        "workspace_level": float(bound.workspace_level),
+        "workspace_level": level,
+        "eta_rests_on": rests_on,
         "level_margin": float(bound.level_margin),
         "B_perp": bound.complement,
         "b_singular_values": np.asarray(bound.b_singular_values),
@@ -132,6 +132,8 @@ def compute(ctx: StageContext) -> StageOutput:
             "corner_radius_m": float(ws.corner_radius) if ws.corner_radius is not None else float("nan"),
         },
     }
+    if vertices:
+        payload["material_box"] = _box_payload(ctx.config, bound, vertices)
     if projected.impulse is not None:
         # the cable columns' impulse response on the accurate plant: stage simulate continues it
         payload["cable_impulse"] = impulse_payload(projected.impulse)
@@ -141,6 +143,9 @@ def compute(ctx: StageContext) -> StageOutput:
 
         plot_workspace(ctx.out_dir / "bound_workspace.png", ws)
         return plot_eps_series(ctx.out_dir / "bound_eps.png", bound.series_time, bound.eps_norm_series, bound.eta)
+
+    def write_yaml() -> Path:
+        return _write_bound_yaml(ctx.out_dir / "bound.yaml", payload)
 
     def summary(reporter) -> None:
         reporter.info(
@@ -164,15 +169,117 @@ def compute(ctx: StageContext) -> StageOutput:
             f"along trajectories = {100 * ws.radius_fraction:.1f} % of the {100 * body_length:.1f} cm body; "
             f"quasi-static {100 * ws.static_radius_fraction * body_length:.2f} cm = {100 * ws.static_radius_fraction:.1f} %"
         )
+        if vertices:
+            _box_summary(reporter, payload)
 
-    return StageOutput(payload=payload, summary=summary, side_files=[plots])
+    return StageOutput(payload=payload, summary=summary, side_files=[plots, write_yaml])
+
+
+def _simulator(config: PipelineConfig, mech, h: float, scheme: str):
+    """The plant ``bound.plant`` names, for the model ``mech``.
+
+    Raises
+    ------
+    ParameterError
+        A bad plant parameter (``substeps``, ``rho_inf``).
+    """
+    from ..model.descriptor import DescriptorModel, DiscreteSystem
+    from ..simulate.plant import AccuratePlant
+
+    if config.bound.plant == "accurate":
+        return AccuratePlant.from_mechanical(mech, h, substeps=config.plant.substeps, rho_inf=config.plant.rho_inf)
+    return DiscreteSystem(DescriptorModel.from_mechanical(mech, h, scheme))
+
+
+def _box_bounds(ctx: StageContext, mech, reduced: ReducedModel, inputs: np.ndarray, progress) -> list[dict]:
+    """η and c at every vertex of ``material.uncertainty`` (none without it): the vertex's model
+    on the plant ``bound.plant``, the same excitations, the nominal reduced model."""
+    from ..bound.residual import modelling_error_bound, simulate_projected
+    from ..simulate.plant import ParameterError
+    from .material_box import vertex_models
+
+    section = ctx.config.bound
+    out = []
+    models = vertex_models(ctx.config, ctx.base_dir, ctx.out_dir, ctx.reporter, mech)
+    for j, vm in enumerate(models):
+        progress(f"material box: vertex {vm['vertex'].name}", j / len(models))
+        try:
+            simulator = _simulator(ctx.config, vm["mech"], vm["h"], vm["scheme"])
+        except ParameterError as exc:
+            raise config_error(f"bound -> {exc.parameter}", str(exc)) from None
+        try:
+            projected = simulate_projected(simulator, inputs, reduced, vm["mech"].C_m, vm["mech"].C_t,
+                                           method=section.method)
+        finally:
+            if hasattr(simulator, "close"):
+                simulator.close()
+        bound = modelling_error_bound(projected, reduced, level_margin=section.level_margin)
+        out.append({"vertex": vm["vertex"], "content_hash": vm["content_hash"], "bound": bound})
+    return out
+
+
+def _box_eta(bound, vertices: list[dict]) -> tuple[float, float, str]:
+    """η and c the certificate rests on: the nominal model's, or over the box the largest η
+    and the smallest c (the level where every vertex was sampled), with a sentence saying so."""
+    if not vertices:
+        return float(bound.eta), float(bound.workspace_level), "the nominal model"
+    etas = [float(bound.eta)] + [float(v["bound"].eta) for v in vertices]
+    levels = [float(bound.workspace_level)] + [float(v["bound"].workspace_level) for v in vertices]
+    names = ["nominal"] + [v["vertex"].name for v in vertices]
+    return (max(etas), min(levels),
+            f"the material box: η is the largest over the nominal model and the {len(vertices)} vertices "
+            f"({names[int(np.argmax(etas))]}), c the smallest ({names[int(np.argmin(levels))]})")
+
+
+def _box_payload(config: PipelineConfig, bound, vertices: list[dict]) -> dict[str, Any]:
+    from .material_box import material_box
+
+    return {
+        "box": material_box(config).describe(),
+        "nominal": {"eta": float(bound.eta), "workspace_level": float(bound.workspace_level)},
+        "vertices": {
+            v["vertex"].name: {
+                "label": v["vertex"].label,
+                "factors": {p: v["vertex"].factor(p) for p, _ in v["vertex"].offsets},
+                "eta": float(v["bound"].eta), "workspace_level": float(v["bound"].workspace_level),
+                "max_reduced_state_norm": float(v["bound"].max_reduced_state_norm),
+                "output_error_tracked_rel": float(v["bound"].tracked_error_rel),
+                "content_hash": v["content_hash"],
+            }
+            for v in vertices
+        },
+    }
+
+
+def _box_summary(reporter, payload: dict[str, Any]) -> None:
+    box = payload["material_box"]
+    rows = [["nominal", "—", f"{box['nominal']['eta']:.4g}", f"{box['nominal']['workspace_level']:.4g}", "—"]]
+    rows += [[name, v["label"], f"{v['eta']:.4g}", f"{v['workspace_level']:.4g}",
+              f"{100 * v['output_error_tracked_rel']:.3g} %"] for name, v in box["vertices"].items()]
+    rows.append(["box (certificate)", box["box"], f"{payload['eta']:.4g}", f"{payload['workspace_level']:.4g}", "—"])
+    reporter.table("modelling error over the material box (η: the largest, c: the smallest)",
+                   ["model", "material", "η", "c", "output error (tracked)"], rows)
+
+
+def _write_bound_yaml(path: Path, payload: dict[str, Any]) -> Path:
+    """``bound.yaml``: the η and c the certificate rests on, and what they rest on."""
+    import yaml
+
+    from ..artifacts import write_text_atomic
+
+    record = {"eta": payload["eta"], "workspace_level": payload["workspace_level"],
+              "eta_rests_on": payload["eta_rests_on"], "plant": payload["plant"]}
+    if "material_box" in payload:
+        record["material_box"] = payload["material_box"]
+    write_text_atomic(path, yaml.safe_dump(record, sort_keys=False, allow_unicode=True))
+    return path
 
 
 register(
     Stage(
         name="bound",
         help=STAGE_HELP["bound"],
-        sections=lambda config: ("plant", "bound"),
+        sections=lambda config: ("plant", "bound", "material.uncertainty"),
         upstream=_upstream,
         input_files=lambda config, base: [],
         compute=compute,
