@@ -98,8 +98,11 @@ def compute(ctx: StageContext) -> StageOutput:
                 chk = check_on_model(design, other, h, shaped, limits, name=om["name"],
                                      method=cfg.spectral_method, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
                 checks.append((om, chk))
+        box_checks = _box_radii(ctx, design, mech, lambda msg: progress(msg, 0.96))
     decision = verdict(iss, rho_design.spectral_radius, rho_robot.spectral_radius, eta_plant == "accurate",
                        {om["name"]: chk.spectral_radius for om, chk in checks})
+    box, box_decision = _box_verdict(ctx.config, box_checks)
+    decision = _with_box(decision, box_decision)
     ver = iss.verification
 
     def check(c_) -> dict[str, Any]:
@@ -153,6 +156,7 @@ def compute(ctx: StageContext) -> StageOutput:
                          "scenarios": chk.scenarios}
             for om, chk in checks
         },
+        **({"material_box": _box_record(box, box_decision, box_checks, bound)} if box is not None else {}),
         "eta_measured_on": eta_plant,
         "output_error_tracked_rel": float(bound.read("output_error/tracked_rel")),
         "output_error_measured_rel": float(bound.read("output_error/measured_rel")),
@@ -230,11 +234,14 @@ def compute(ctx: StageContext) -> StageOutput:
             reporter.table("the design on other models of the robot",
                            ["model", "DOFs", "f₁ (Hz)", "spectral radius", "loop", "settling (s)",
                             "push recovered (s)", "sine RMS"], rows)
+        if box is not None:
+            _box_summary(reporter, record["material_box"])
         reporter.info(f"certify: output reconstruction error {100 * record['output_error_tracked_rel']:.3g} % (tracked) "
                       f"beside η (method.md §4); η measured on the {eta_plant} plant")
         if decision.certified_for_robot:
             on = "".join(f", {om['name']}" for om, _ in checks)
-            reporter.info(f"certify: CERTIFIED for the robot (accurate full-order plant{on})")
+            also = f" and the material box {box.describe()}" if box is not None else ""
+            reporter.info(f"certify: CERTIFIED for the robot{also} (accurate full-order plant{on})")
         else:
             reporter.info(f"certify: NOT certified for the robot (level: {decision.level})")
             for why in decision.reasons:
@@ -244,6 +251,82 @@ def compute(ctx: StageContext) -> StageOutput:
         f"certify: not certified for the robot ({decision.level}): " + "; ".join(decision.reasons)
     )
     return StageOutput(payload=payload, summary=summary, side_files=[write_yaml, plot], failure=failure)
+
+
+def _box_radii(ctx: StageContext, design, mech, progress) -> list[tuple[dict, Any, str]]:
+    """The loop's spectral radius on the robot's plant at every vertex of ``material.uncertainty``
+    (none without it): each vertex's model, as stage ``bound`` built it, through :func:`_robot_radius`."""
+    from .material_box import vertex_models
+
+    out = []
+    for vm in vertex_models(ctx.config, ctx.base_dir, ctx.out_dir, ctx.reporter, mech):
+        progress(f"material box: vertex {vm['vertex'].name}")
+        rho, method = _robot_radius(design, vm["mech"], vm["h"], ctx.config.certify, ctx.config.plant)
+        out.append((vm, rho, method))
+    return out
+
+
+def _box_verdict(config: PipelineConfig, box_checks):
+    """The box and its verdict from the vertices' radii (None, None without a box)."""
+    from ..model.uncertainty import box_verdict
+    from .material_box import material_box
+
+    box = material_box(config)
+    if box is None:
+        return None, None
+    return box, box_verdict(box, {vm["vertex"].name: float(rho.spectral_radius) for vm, rho, _ in box_checks})
+
+
+def _with_box(decision, box_decision):
+    """The certificate's verdict with the box's: a vertex where the loop is unstable withdraws
+    "certified for the robot" as an unstable other model does, and is named with its ρ."""
+    from dataclasses import replace
+
+    if box_decision is None or box_decision.holds:
+        return decision
+    if decision.certified_for_robot:
+        return replace(decision, level="design-model", certified_for_robot=False,
+                       reasons=("certified on the design model only",) + box_decision.reasons)
+    return replace(decision, reasons=tuple(decision.reasons) + box_decision.reasons)
+
+
+def _box_record(box, box_decision, box_checks, bound) -> dict[str, Any]:
+    measured = bound.read("material_box") if "material_box" in bound.keys() else {}
+    measured = measured.get("vertices", {}) if isinstance(measured, dict) else {}
+    return {
+        "box": box.describe(),
+        "eta_rests_on": str(bound.read("eta_rests_on")),
+        "holds": bool(box_decision.holds),
+        "worst_vertex": box_decision.worst.name,
+        "worst_spectral_radius": float(box_decision.worst_radius),
+        "failing": [{"vertex": v.name, "label": v.label, "spectral_radius": rho, "margin": 1.0 - rho}
+                    for v, rho in box_decision.failing],
+        "covers": "the box's vertices, sampled: not a proof over its interior (method.md §4b)",
+        "vertices": {
+            vm["vertex"].name: {
+                "label": vm["vertex"].label,
+                "factors": {p: vm["vertex"].factor(p) for p, _ in vm["vertex"].offsets},
+                "spectral_radius": float(rho.spectral_radius), "margin": 1.0 - float(rho.spectral_radius),
+                "method": method, "states": int(rho.n_states),
+                "eta": _get(measured, vm["vertex"].name, "eta"),
+                "content_hash": vm["content_hash"],
+            }
+            for vm, rho, method in box_checks
+        },
+    }
+
+
+def _get(tree: dict, name: str, key: str):
+    value = tree.get(name, {}).get(key) if isinstance(tree.get(name), dict) else None
+    return None if value is None else float(value)
+
+
+def _box_summary(reporter, box: dict[str, Any]) -> None:
+    rows = [[name, v["label"], "—" if v["eta"] is None else f"{v['eta']:.4g}", f"{v['spectral_radius']:.5f}",
+             f"{v['margin']:.3g}", "stable" if v["spectral_radius"] < 1 else "UNSTABLE"]
+            for name, v in box["vertices"].items()]
+    reporter.table(f"the design over the material box {box['box']} (η of the certificate: the largest)",
+                   ["vertex", "material", "η", "spectral radius", "1 − ρ", "loop"], rows)
 
 
 def _robot_radius(design, mech, h, cfg, plant_cfg):
@@ -291,7 +374,7 @@ register(
     Stage(
         name="certify",
         help=STAGE_HELP["certify"],
-        sections=lambda config: ("plant", "certify", "simulate"),
+        sections=lambda config: ("plant", "certify", "simulate", "material.uncertainty"),
         upstream=_upstream,
         input_files=lambda config, base: _trajectory_files(config, base),
         compute=compute,
