@@ -2,7 +2,7 @@
 
 It reads ``assemble``, ``reduce`` and ``bound``, shapes the config's scenarios once, builds the
 robot's exact sampled plant and the other models' (``certify.other_models``, else this config's
-mesh refined by ``tune.refined_model``), searches the design's free choices on a runner
+mesh refined by ``tune.refined_model``; and the vertices of ``material.uncertainty``), searches the design's free choices on a runner
 (``--workers``, ``--scheduler``), confirms the chosen design on the backward-Euler design model
 (the check ``certify`` makes by ARPACK) and writes ``tune.h5``, ``tune.yaml`` (the chosen keys,
 to paste into a config), ``tune_front.png`` and the front's table.
@@ -162,6 +162,24 @@ def _other_plants(ctx: StageContext, mech, h: float, basis, marker: str) -> list
         except InputError as exc:
             raise config_error(f"{key} -> [{j}]" if extra is None else key, str(exc)) from None
         out.append((om["name"], plant))
+    return out + _box_plants(ctx, mech, h, basis, marker)
+
+
+def _box_plants(ctx: StageContext, mech, h: float, basis, marker: str) -> list[tuple[str, Any]]:
+    """The exact sampled plants of the ``material.uncertainty`` vertices (none without a box):
+    every candidate must also be stable there, as on the other models."""
+    from ..model.modal_plant import ModalPlant
+    from ..simulate.closed_loop import point_load
+    from .material_box import KEY, vertex_models
+
+    out = []
+    for vm in vertex_models(ctx.config, ctx.base_dir, ctx.out_dir, ctx.reporter, mech):
+        load = point_load(vm["mech"], marker) if basis.shape[1] else None
+        try:
+            plant = ModalPlant.from_mechanical(vm["mech"], h, load=load, force_basis=basis if load is not None else None)
+        except InputError as exc:
+            raise config_error(f"{KEY} (vertex {vm['vertex'].name})", str(exc)) from None
+        out.append((vm["vertex"].name, plant))
     return out
 
 
@@ -532,7 +550,7 @@ register(
     Stage(
         name="tune",
         help=STAGE_HELP["tune"],
-        sections=lambda config: ("observer", "controller", "certify", "tune", "simulate"),
+        sections=lambda config: ("observer", "controller", "certify", "tune", "simulate", "material.uncertainty"),
         upstream=lambda config: ("assemble", "reduce", "bound"),
         input_files=lambda config, base: _trajectory_files(config, base),
         compute=compute,
