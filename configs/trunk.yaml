@@ -22,6 +22,11 @@ material:
   poisson_ratio: 0.45
   density: 1070.0            # kg/m^3, silicone
   damping_ratio: 0.07        # 7 % at the first two distinct natural frequencies (bending 1 and 2)
+  # no material box (material.uncertainty, method.md §4b): this design is stable at the four
+  # vertices of E ±20 %, ζ ±50 % (spectral radius ≤ 0.963) but not certified there: η rises
+  # to 0.52 at E −20 %, ζ −50 % and the manifold (41) to 23 × c; it is certified on
+  # E ±5 %, ζ ±20 % (η 0.095, manifold 51 % of c). E ±20 % at the nominal damping stays
+  # below as the other models soft and stiff (README, "The model")
 
 assemble:
   h: 0.04                    # s, 25 Hz as in the paper
