@@ -6,7 +6,8 @@
    on the accurate sampled-data plant (the robot), by ARPACK on a sparse operator.
 
 "Certified for the robot" needs the manifold inside the workspace level ``c`` measured on the
-accurate plant, and both full-order radii below 1. Anything less is reported plainly and the
+accurate plant, and both full-order radii below 1 (and, with ``material.uncertainty``, the
+robot's radius below 1 at every vertex of the material box: method.md §4b). Anything less is reported plainly and the
 stage exits with code 1, after writing ``certificate.h5`` and ``certificate.yaml``.
 """
 
