@@ -55,7 +55,8 @@ class Coverage:
 
 
 def coverage(decision: Verdict, eta_plant: str, workspace_level: float,
-             accurate_radius: float | None, other_models: Sequence[str] = ()) -> Coverage:
+             accurate_radius: float | None, other_models: Sequence[str] = (),
+             material_box: str | None = None) -> Coverage:
     """The words of the verdict, from the plant η came from (module notes).
 
     Parameters
@@ -70,6 +71,10 @@ def coverage(decision: Verdict, eta_plant: str, workspace_level: float,
         The loop's full-order spectral radius on the accurate linear plant.
     other_models : sequence of str
         The other models of the robot the loop was checked on.
+    material_box : str or None
+        The material box the loop holds at every vertex of (e.g. ``"E ±5 %, ζ ±20 % (4
+        vertices)"``), named in a certified verdict; None without one or when a vertex fails
+        (the verdict is then not at the robot's level).
 
     Returns
     -------
@@ -84,11 +89,12 @@ def coverage(decision: Verdict, eta_plant: str, workspace_level: float,
         raise ValueError(f"eta_plant must be one of {sorted(ETA_PLANTS)}, got {eta_plant!r}")
     where = ETA_PLANTS[eta_plant]
     on = "".join(f", {name}" for name in other_models)
+    box = f" and the material box {material_box}" if material_box else ""
     if decision.certified_for_robot and eta_plant == "nonlinear":
         return Coverage(True, eta_plant, (
-            f"CERTIFIED for the nonlinear robot within level c = {workspace_level:.4g} (η measured on {where}; "
+            f"CERTIFIED for the nonlinear robot{box} within level c = {workspace_level:.4g} (η measured on {where}; "
             f"the loop's spectral radius {accurate_radius:.5f} < 1 on the accurate linear plant, the robot's "
             f"linearisation at its equilibrium{on})"))
     if decision.certified_for_robot:
-        return Coverage(False, eta_plant, f"CERTIFIED for the robot (accurate full-order plant{on}; η measured on {where})")
+        return Coverage(False, eta_plant, f"CERTIFIED for the robot{box} (accurate full-order plant{on}; η measured on {where})")
     return Coverage(False, eta_plant, f"NOT certified for the robot (level: {decision.level}; η measured on {where})")

@@ -37,7 +37,6 @@ def compute(ctx: StageContext) -> StageOutput:
     from ..codecs.impulse import IMPULSE_GROUP, impulse_to_payload
     from ..codecs.model import sampled_from_artifact
     from ..codecs.reduced import reduced_from_payload
-    from ..model.plant import AccuratePlant
 
     section, plant_cfg = ctx.config.bound, ctx.config.plant
     sampled = sampled_from_artifact(ctx.inputs["assemble"])
@@ -61,10 +60,8 @@ def compute(ctx: StageContext) -> StageOutput:
                 n_random=section.n_random, hold_time=section.hold_time, n_chirp=section.n_chirp,
                 f_min=section.f_min, f_max=section.f_max, seed=section.seed,
             )
-            if section.plant == "accurate":
-                simulator = AccuratePlant.from_mechanical(mech, h, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
-            elif section.plant == "design":
-                simulator = sampled.design_system()
+            if section.plant != "nonlinear":
+                simulator = _simulator(ctx.config, sampled)
         progress("simulating", 0.1)
         nonlinear_stats = None
         if section.plant == "nonlinear":
@@ -84,6 +81,8 @@ def compute(ctx: StageContext) -> StageOutput:
         progress("η and c", 0.9)
         with parameter_keys(keys):
             bound = modelling_error_bound(projected, reduced, level_margin=section.level_margin)
+            vertices = _box_bounds(ctx, mech, reduced, excitation.inputs,
+                                   lambda msg, f: progress(msg, 0.9 + 0.09 * f))
         try:
             with parameter_keys(keys):
                 ws = tip_workspace(mech.K, mech.H, mech.C_m, mech.measured_names, excitation.inputs, body_length,
@@ -92,11 +91,14 @@ def compute(ctx: StageContext) -> StageOutput:
         except (KeyError, ValueError) as exc:
             raise config_error("bound -> marker", str(exc)) from None
 
+    # the η and c the certificate rests on: over the material box when there is one (method.md §4b)
+    eta, level, rests_on = _box_eta(bound, vertices)
     payload: dict[str, Any] = {
-        "eta": float(bound.eta),
+        "eta": eta,
         "max_state_norm": float(bound.max_state_norm),
         "max_reduced_state_norm": float(bound.max_reduced_state_norm),
-        "workspace_level": float(bound.workspace_level),
+        "workspace_level": level,
+        "eta_rests_on": rests_on,
         "level_margin": float(bound.level_margin),
         "B_perp": bound.complement,
         "b_singular_values": np.asarray(bound.b_singular_values),
@@ -118,6 +120,8 @@ def compute(ctx: StageContext) -> StageOutput:
             "corner_radius_m": float(ws.corner_radius) if ws.corner_radius is not None else float("nan"),
         },
     }
+    if vertices:
+        payload["material_box"] = _box_payload(ctx.config, bound, vertices)
     timings: dict[str, float] = {}
     if nonlinear_stats is not None:
         cpu = nonlinear_stats.pop("batch_cpu_s")  # timings are not results (same inputs, same bytes)
@@ -170,8 +174,9 @@ def compute(ctx: StageContext) -> StageOutput:
             f"along trajectories = {100 * ws.radius_fraction:.1f} % of the {100 * body_length:.1f} cm body; "
             f"quasi-static {100 * ws.static_radius_fraction * body_length:.2f} cm = {100 * ws.static_radius_fraction:.1f} %"
         )
-
         _report_reach(reporter, reach, section.marker)
+        if vertices:
+            _box_summary(reporter, payload)
 
     return StageOutput(payload=payload, summary=summary, side_files=[write_yaml, plots, reach_plot], timings=timings)
 
@@ -235,15 +240,17 @@ def _report_reach(reporter, reach, marker: str) -> None:
 
 
 def _write_bound_yaml(ctx: StageContext, payload: dict) -> Path:
-    """``bound.yaml``: η, c, the plant, the ε-against-reach table and the solver's work."""
+    """``bound.yaml``: the η and c the certificate rests on and what they rest on (the nominal model
+    or the material box), the plant, the ε-against-reach table and the solver's work."""
     import yaml
 
     from .. import __version__
     from ..artifacts import write_text_atomic
     from ..codecs.plain import plain
 
-    keys = ("plant", "substeps", "rho_inf", "eta", "workspace_level", "level_margin", "max_state_norm",
-            "max_reduced_state_norm", "n_trajectories", "n_steps", "output_error", "eps_reach", "nonlinear")
+    keys = ("plant", "substeps", "rho_inf", "eta", "workspace_level", "eta_rests_on", "level_margin",
+            "max_state_norm", "max_reduced_state_norm", "n_trajectories", "n_steps", "output_error", "eps_reach",
+            "nonlinear", "material_box")
     record = {k: payload[k] for k in keys if k in payload}
     record["provenance"] = {name: art.content_hash for name, art in sorted(ctx.inputs.items())}
     record["tool_version"] = __version__
@@ -256,9 +263,96 @@ register(
     Stage(
         name="bound",
         help=STAGE_HELP["bound"],
-        sections=lambda config: ("plant", "bound"),
+        sections=lambda config: ("plant", "bound", "material.uncertainty"),
         upstream=_upstream,
         input_files=lambda config, base: [],
         compute=compute,
     )
 )
+
+
+def _simulator(config: PipelineConfig, sampled):
+    """The linear plant ``bound.plant`` names (``accurate`` or ``design``) for the model ``sampled``.
+
+    Raises
+    ------
+    ParameterError
+        A bad plant parameter (``substeps``, ``rho_inf``).
+    """
+    from ..model.plant import AccuratePlant
+
+    if config.bound.plant == "accurate":
+        return AccuratePlant.from_mechanical(sampled.mech, sampled.h, substeps=config.plant.substeps,
+                                             rho_inf=config.plant.rho_inf)
+    return sampled.design_system()
+
+
+def _box_bounds(ctx: StageContext, mech, reduced, inputs: np.ndarray, progress) -> list[dict]:
+    """η and c at every vertex of ``material.uncertainty`` (none without it): the vertex's model
+    on the plant ``bound.plant``, the same excitations, the nominal reduced model."""
+    from ..bound.residual import modelling_error_bound, simulate_projected
+    from .material_box import material_box, vertex_models
+
+    section = ctx.config.bound
+    if material_box(ctx.config) is None:
+        return []
+    if section.plant == "nonlinear":
+        raise config_error("material -> uncertainty", "the material box is measured on the linear plants "
+                           "(bound.plant accurate or design), not on the nonlinear one")
+    out = []
+    models = vertex_models(ctx.config, ctx.base_dir, ctx.out_dir, ctx.reporter, mech)
+    for j, vm in enumerate(models):
+        progress(f"material box: vertex {vm['vertex'].name}", j / len(models))
+        simulator = _simulator(ctx.config, vm["sampled"])
+        vmech = vm["sampled"].mech
+        try:
+            projected = simulate_projected(simulator, inputs, reduced, vmech.C_m, vmech.C_t, method=section.method)
+        finally:
+            if hasattr(simulator, "close"):
+                simulator.close()
+        bound = modelling_error_bound(projected, reduced, level_margin=section.level_margin)
+        out.append({"vertex": vm["vertex"], "content_hash": vm["content_hash"], "bound": bound})
+    return out
+
+
+def _box_eta(bound, vertices: list[dict]) -> tuple[float, float, str]:
+    """η and c the certificate rests on: the nominal model's, or over the box the largest η
+    and the smallest c (the level where every vertex was sampled), with a sentence saying so."""
+    if not vertices:
+        return float(bound.eta), float(bound.workspace_level), "the nominal model"
+    etas = [float(bound.eta)] + [float(v["bound"].eta) for v in vertices]
+    levels = [float(bound.workspace_level)] + [float(v["bound"].workspace_level) for v in vertices]
+    names = ["nominal"] + [v["vertex"].name for v in vertices]
+    return (max(etas), min(levels),
+            f"the material box: η is the largest over the nominal model and the {len(vertices)} vertices "
+            f"({names[int(np.argmax(etas))]}), c the smallest ({names[int(np.argmin(levels))]})")
+
+
+def _box_payload(config: PipelineConfig, bound, vertices: list[dict]) -> dict[str, Any]:
+    from .material_box import material_box
+
+    return {
+        "box": material_box(config).describe(),
+        "nominal": {"eta": float(bound.eta), "workspace_level": float(bound.workspace_level)},
+        "vertices": {
+            v["vertex"].name: {
+                "label": v["vertex"].label,
+                "factors": {p: v["vertex"].factor(p) for p, _ in v["vertex"].offsets},
+                "eta": float(v["bound"].eta), "workspace_level": float(v["bound"].workspace_level),
+                "max_reduced_state_norm": float(v["bound"].max_reduced_state_norm),
+                "output_error_tracked_rel": float(v["bound"].tracked_error_rel),
+                "content_hash": v["content_hash"],
+            }
+            for v in vertices
+        },
+    }
+
+
+def _box_summary(reporter, payload: dict[str, Any]) -> None:
+    box = payload["material_box"]
+    rows = [["nominal", "—", f"{box['nominal']['eta']:.4g}", f"{box['nominal']['workspace_level']:.4g}", "—"]]
+    rows += [[name, v["label"], f"{v['eta']:.4g}", f"{v['workspace_level']:.4g}",
+              f"{100 * v['output_error_tracked_rel']:.3g} %"] for name, v in box["vertices"].items()]
+    rows.append(["box (certificate)", box["box"], f"{payload['eta']:.4g}", f"{payload['workspace_level']:.4g}", "—"])
+    reporter.table("modelling error over the material box (η: the largest, c: the smallest)",
+                   ["model", "material", "η", "c", "output error (tracked)"], rows)

@@ -6,7 +6,8 @@
    on the accurate sampled-data plant (the robot), by ARPACK on a sparse operator.
 
 "Certified for the robot" needs the manifold inside the workspace level ``c`` measured on the
-accurate plant, and both full-order radii below 1. Anything less is reported plainly and the
+accurate plant, and both full-order radii below 1 (and, with ``material.uncertainty``, the
+robot's radius below 1 at every vertex of the material box: method.md §4b). Anything less is reported plainly and the
 stage exits with code 1, after writing ``certificate.h5`` and ``certificate.yaml``.
 """
 
@@ -100,7 +101,9 @@ def compute(ctx: StageContext) -> StageOutput:
                 chk = check_on_model(design, other, h, shaped, limits, name=om["name"],
                                      method=cfg.spectral_method, substeps=plant_cfg.substeps, rho_inf=plant_cfg.rho_inf)
                 checks.append((om, chk))
-    decision, covers = _decide(iss, rho_design, rho_robot, eta_plant, c, checks)
+        box_checks = _box_radii(ctx, design, mech, lambda msg: progress(msg, 0.96))
+    box, box_decision = _box_verdict(ctx.config, box_checks)
+    decision, covers = _decide(iss, rho_design, rho_robot, eta_plant, c, checks, box, box_decision)
     ver = iss.verification
 
     def check(c_) -> dict[str, Any]:
@@ -156,6 +159,7 @@ def compute(ctx: StageContext) -> StageOutput:
                          "scenarios": chk.scenarios}
             for om, chk in checks
         },
+        **({"material_box": _box_record(box, box_decision, box_checks, bound)} if box is not None else {}),
         "eta_measured_on": eta_plant,
         "output_error_tracked_rel": float(bound.read("output_error/tracked_rel")),
         "output_error_measured_rel": float(bound.read("output_error/measured_rel")),
@@ -233,6 +237,8 @@ def compute(ctx: StageContext) -> StageOutput:
             reporter.table("the design on other models of the robot",
                            ["model", "DOFs", "f₁ (Hz)", "spectral radius", "loop", "settling (s)",
                             "push recovered (s)", "sine RMS"], rows)
+        if box is not None:
+            _box_summary(reporter, record["material_box"])
         reporter.info(f"certify: output reconstruction error {100 * record['output_error_tracked_rel']:.3g} % (tracked) "
                       f"beside η (method.md §4); η measured on the {eta_plant} plant")
         reporter.info(f"certify: {covers.statement}")
@@ -246,16 +252,96 @@ def compute(ctx: StageContext) -> StageOutput:
     return StageOutput(payload=payload, summary=summary, side_files=[write_yaml, plot], failure=failure)
 
 
-def _decide(iss, rho_design, rho_robot, eta_plant: str, c: float, checks):
+
+
+def _decide(iss, rho_design, rho_robot, eta_plant: str, c: float, checks, box=None, box_decision=None):
     """The verdict and what it covers (:mod:`softtrack_cli.lmi.coverage`): η from the nonlinear
-    plant covers the robot as η from the accurate plant does, and the words say which."""
+    plant covers the robot as η from the accurate plant does, and the words say which; a vertex
+    of the material box where the loop is unstable withdraws "certified for the robot"."""
     from ..lmi.certificate import verdict
     from ..lmi.coverage import ROBOT_ETA_PLANTS, coverage
 
     others = {om["name"]: chk.spectral_radius for om, chk in checks}
-    decision = verdict(iss, rho_design.spectral_radius, rho_robot.spectral_radius, eta_plant in ROBOT_ETA_PLANTS,
-                       others)
-    return decision, coverage(decision, eta_plant, c, rho_robot.spectral_radius, list(others))
+    decision = _with_box(verdict(iss, rho_design.spectral_radius, rho_robot.spectral_radius,
+                                 eta_plant in ROBOT_ETA_PLANTS, others), box_decision)
+    held = box.describe() if box is not None and box_decision is not None and box_decision.holds else None
+    return decision, coverage(decision, eta_plant, c, rho_robot.spectral_radius, list(others), material_box=held)
+
+
+def _box_radii(ctx: StageContext, design, mech, progress) -> list[tuple[dict, Any, str]]:
+    """The loop's spectral radius on the robot's plant at every vertex of ``material.uncertainty``
+    (none without it): each vertex's model, as stage ``bound`` built it, through :func:`_robot_radius`."""
+    from .material_box import vertex_models
+
+    out = []
+    for vm in vertex_models(ctx.config, ctx.base_dir, ctx.out_dir, ctx.reporter, mech):
+        progress(f"material box: vertex {vm['vertex'].name}")
+        rho, method = _robot_radius(design, vm["sampled"].mech, vm["sampled"].h, ctx.config.certify, ctx.config.plant)
+        out.append((vm, rho, method))
+    return out
+
+
+def _box_verdict(config: PipelineConfig, box_checks):
+    """The box and its verdict from the vertices' radii (None, None without a box)."""
+    from ..model.uncertainty import box_verdict
+    from .material_box import material_box
+
+    box = material_box(config)
+    if box is None:
+        return None, None
+    return box, box_verdict(box, {vm["vertex"].name: float(rho.spectral_radius) for vm, rho, _ in box_checks})
+
+
+def _with_box(decision, box_decision):
+    """The certificate's verdict with the box's: a vertex where the loop is unstable withdraws
+    "certified for the robot" as an unstable other model does, and is named with its ρ."""
+    from dataclasses import replace
+
+    if box_decision is None or box_decision.holds:
+        return decision
+    if decision.certified_for_robot:
+        return replace(decision, level="design-model", certified_for_robot=False,
+                       reasons=("certified on the design model only",) + box_decision.reasons)
+    return replace(decision, reasons=tuple(decision.reasons) + box_decision.reasons)
+
+
+def _box_record(box, box_decision, box_checks, bound) -> dict[str, Any]:
+    measured = bound.read("material_box") if "material_box" in bound.keys() else {}
+    measured = measured.get("vertices", {}) if isinstance(measured, dict) else {}
+    return {
+        "box": box.describe(),
+        "eta_rests_on": str(bound.read("eta_rests_on")),
+        "holds": bool(box_decision.holds),
+        "worst_vertex": box_decision.worst.name,
+        "worst_spectral_radius": float(box_decision.worst_radius),
+        "failing": [{"vertex": v.name, "label": v.label, "spectral_radius": rho, "margin": 1.0 - rho}
+                    for v, rho in box_decision.failing],
+        "covers": "the box's vertices, sampled: not a proof over its interior (method.md §4b)",
+        "vertices": {
+            vm["vertex"].name: {
+                "label": vm["vertex"].label,
+                "factors": {p: vm["vertex"].factor(p) for p, _ in vm["vertex"].offsets},
+                "spectral_radius": float(rho.spectral_radius), "margin": 1.0 - float(rho.spectral_radius),
+                "method": method, "states": int(rho.n_states),
+                "eta": _get(measured, vm["vertex"].name, "eta"),
+                "content_hash": vm["content_hash"],
+            }
+            for vm, rho, method in box_checks
+        },
+    }
+
+
+def _get(tree: dict, name: str, key: str):
+    value = tree.get(name, {}).get(key) if isinstance(tree.get(name), dict) else None
+    return None if value is None else float(value)
+
+
+def _box_summary(reporter, box: dict[str, Any]) -> None:
+    rows = [[name, v["label"], "—" if v["eta"] is None else f"{v['eta']:.4g}", f"{v['spectral_radius']:.5f}",
+             f"{v['margin']:.3g}", "stable" if v["spectral_radius"] < 1 else "UNSTABLE"]
+            for name, v in box["vertices"].items()]
+    reporter.table(f"the design over the material box {box['box']} (η of the certificate: the largest)",
+                   ["vertex", "material", "η", "spectral radius", "1 − ρ", "loop"], rows)
 
 
 def _robot_radius(design, mech, h, cfg, plant_cfg):
@@ -303,7 +389,7 @@ register(
     Stage(
         name="certify",
         help=STAGE_HELP["certify"],
-        sections=lambda config: ("plant", "certify", "simulate"),
+        sections=lambda config: ("plant", "certify", "simulate", "material.uncertainty"),
         upstream=_upstream,
         input_files=lambda config, base: _trajectory_files(config, base),
         compute=compute,
