@@ -106,6 +106,7 @@ def test_rerun_is_deterministic(committed, second_run):
     assert (first / "certificate.yaml").read_text() == (second / "certificate.yaml").read_text()
 
 
+@pytest.mark.slow  # a second whole pipeline on another material, about 14 s
 def test_material_change_fails_with_a_diff(committed, capsys):
     config, first, committed_dir = committed
     stiffer = small_beam(first.parent / "stiffer.yaml", young_modulus=1.2 * 450e3)

@@ -18,6 +18,10 @@ ARTIFACTS = (
 )
 
 
+#: the finger's whole pipeline (an imported mesh, two cables), about 13 s
+pytestmark = pytest.mark.slow
+
+
 @pytest.fixture(scope="module")
 def finger(tmp_path_factory):
     import yaml

@@ -79,6 +79,7 @@ def _tip(signals) -> np.ndarray:
     return np.asarray(signals["y_t"])[:, :3]  # tip.x, tip.y, tip.z come first in beam.yaml
 
 
+@pytest.mark.slow  # the beam pipeline with the nonlinear plant, about 30 s
 @pytest.mark.parametrize("name", ["point-to-point", "push"])
 def test_small_motions_on_the_nonlinear_plant_are_the_linear_plant(run, name):
     data, metrics, _, _ = run
@@ -97,6 +98,7 @@ def test_small_motions_on_the_nonlinear_plant_are_the_linear_plant(run, name):
     assert metrics[name]["nonlinear_solver"]["refactorisations"] == 0
 
 
+@pytest.mark.slow  # the beam pipeline with the nonlinear plant, about 30 s
 def test_beyond_the_workspace_the_nonlinear_robot_parts_from_the_linear_one(run):
     data, metrics, _, _ = run
     entry = metrics["beyond-workspace"]
@@ -111,6 +113,7 @@ def test_beyond_the_workspace_the_nonlinear_robot_parts_from_the_linear_one(run)
     assert np.all(np.isfinite(sc["nonlinear"]["y_t"]))
 
 
+@pytest.mark.slow  # the beam pipeline with the nonlinear plant, about 30 s
 def test_the_nonlinear_metrics_are_in_the_artifact_metrics_and_table(run):
     data, metrics, stdout, out = run
     nl = data["nonlinear"]
@@ -175,6 +178,7 @@ def test_nonlinear_substeps_need_the_nonlinear_plant(tmp_path, capsys):
     assert "nonlinear_substeps" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # the beam pipeline with the nonlinear plant, about 30 s
 def test_a_newton_failure_names_the_scenario_and_time_and_writes_nothing(run, tmp_path, monkeypatch, capsys):
     """The stepper's own failure (tests/test_corotational.py provokes a real one) raised in the
     third period of the first scenario: the stage stops with the scenario, the time and the

@@ -236,6 +236,7 @@ def test_rerun_gives_the_same_artifacts(reduced):
         assert open_artifact(out / name, stage).content_hash == before, stage
 
 
+@pytest.mark.slow  # a second whole pipeline, in parallel, about 14 s
 def test_parallel_run_gives_the_sequential_artifacts_and_messages_in_order(reduced, tmp_path, capsys):
     """``run --jobs 2`` (stages in processes of their own, as soon as their inputs are done)
     writes the artifacts one job writes, by content hash, and prints each stage's messages
