@@ -142,6 +142,16 @@ def test_the_nonlinear_robot_is_named_only_with_eta_from_it_and_a_verdict_for_th
         coverage(ROBOT, "sofa", 0.06, 0.9)
 
 
+def test_a_certified_verdict_names_the_material_box_it_holds_over():
+    box = "E ±5 %, ζ ±20 % (4 vertices)"
+    lin = coverage(ROBOT, "accurate", 2.67, 0.961, ["finer"], material_box=box)
+    assert lin.statement.startswith(f"CERTIFIED for the robot and the material box {box} (accurate full-order plant, finer;")
+    nl = coverage(ROBOT, "nonlinear", 2.67, 0.961, [], material_box=box)
+    assert nl.statement.startswith(f"CERTIFIED for the nonlinear robot and the material box {box} within level c = 2.67")
+    # a verdict below the robot's level names no box (the failing vertex is in its reasons)
+    assert "material box" not in coverage(DESIGN, "accurate", 2.67, 0.961, [], material_box=box).statement
+
+
 def test_eta_from_the_nonlinear_plant_counts_as_measured_on_the_robot():
     """The certify stage's composition: η on the nonlinear plant lifts the verdict to the
     robot's level as η on the accurate plant does; on the design model it does not."""
