@@ -172,7 +172,7 @@ CONDITION_BOUND: float = 1e4
 REFERENCE_POLE_FACTOR: float = 1.5
 
 # --------------------------------------------------------------------------------------
-# certify (lmi/certificate.py, lmi/fullorder.py, method.md §7)
+# certify (lmi/stein.py, lmi/iss_verify.py, lmi/fullorder.py, method.md §7)
 # --------------------------------------------------------------------------------------
 
 #: Tolerance of the golden-section search on α, relative to α_max = 1 − ρ(G)²: the radius is
