@@ -265,13 +265,63 @@ class ImpulsePrefix:
         return self.markov.shape[2]
 
 
-def _as_columns(X: np.ndarray, rows: int, name: str) -> np.ndarray:
+def as_columns(X: np.ndarray, rows: int, name: str) -> np.ndarray:
+    """``X`` as ``(rows, k)`` columns (a ``(rows,)`` vector is one column).
+
+    Raises
+    ------
+    InputError
+        Another shape.
+    """
     X = np.asarray(X, dtype=float)
     if X.ndim == 1:
         X = X[:, None]
     if X.ndim != 2 or X.shape[0] != rows:
         raise InputError(f"{name} must have shape ({rows},) or ({rows}, k), got {np.shape(X)}")
     return X
+
+
+def input_columns(inputs: np.ndarray, m: int, what: str) -> np.ndarray:
+    """Held inputs as ``(T, m, k)`` (a ``(T, m)`` array is one trajectory), N.
+
+    Raises
+    ------
+    InputError
+        Another shape, named after the plant ``what``.
+    """
+    U = np.asarray(inputs, dtype=float)
+    if U.ndim == 2:
+        U = U[:, :, None]
+    if U.ndim != 3 or U.shape[1] != m:
+        raise InputError(f"{what}: inputs must have shape (T, {m}, k), got {np.shape(inputs)}")
+    return U
+
+
+def sampled_states(plant, x0: np.ndarray, inputs: np.ndarray, what: str) -> Iterator[np.ndarray]:
+    """The sampled states ``x_0, x_1, …, x_T`` (2n, k) of a plant that offers
+    ``initial_state``, ``step`` and ``sample`` (the accurate and the nonlinear plant), one
+    period at a time; one ``x0`` column is shared by all trajectories.
+
+    Raises
+    ------
+    InputError
+        Inputs or ``x0`` of the wrong shape, named after the plant ``what``.
+    """
+    U = input_columns(inputs, plant.m, what)
+    X0 = as_columns(x0, plant.nx, "x0")
+    if X0.shape[1] == 1 and U.shape[2] > 1:
+        X0 = np.repeat(X0, U.shape[2], axis=1)
+    if X0.shape[1] != U.shape[2]:
+        raise InputError(f"{what}: x0 has {X0.shape[1]} columns, inputs have {U.shape[2]}")
+    return _states(plant, X0, U)
+
+
+def _states(plant, X0: np.ndarray, U: np.ndarray) -> Iterator[np.ndarray]:
+    state = plant.initial_state(X0)
+    yield plant.sample(state)
+    for t in range(U.shape[0]):
+        state = plant.step(state, U[t])
+        yield plant.sample(state)
 
 
 def _check_square(A: sp.spmatrix, n: int, name: str) -> sp.csr_matrix:
@@ -583,7 +633,7 @@ class AccuratePlant:
         -------
         PlantState
         """
-        X = _as_columns(x0, self.nx, "x0")
+        X = as_columns(x0, self.nx, "x0")
         n = self.n
         v, q = X[:n].copy(), X[n:].copy()
         if not np.any(X):
@@ -622,7 +672,7 @@ class AccuratePlant:
             The state one period ``h`` later (``substeps`` solves with ``S_α``), arrays in
             Fortran order. With threads the columns are cut by :meth:`column_split`.
         """
-        U = _as_columns(U, self.m, "U")
+        U = as_columns(U, self.m, "U")
         k = state.k
         if U.shape[1] != k:
             if U.shape[1] == 1:
@@ -703,17 +753,7 @@ class AccuratePlant:
         ------
         x : (2n, k) float
         """
-        U = self._check_inputs(inputs)
-        X0 = _as_columns(x0, self.nx, "x0")
-        if X0.shape[1] == 1 and U.shape[2] > 1:
-            X0 = np.repeat(X0, U.shape[2], axis=1)
-        if X0.shape[1] != U.shape[2]:
-            raise InputError(f"plant: x0 has {X0.shape[1]} columns, inputs have {U.shape[2]}")
-        state = self.initial_state(X0)
-        yield self.sample(state)
-        for t in range(U.shape[0]):
-            state = self.step(state, U[t])
-            yield self.sample(state)
+        return sampled_states(self, x0, inputs, "plant")
 
     def simulate(
         self,
@@ -747,12 +787,7 @@ class AccuratePlant:
         return out
 
     def _check_inputs(self, inputs: np.ndarray) -> np.ndarray:
-        U = np.asarray(inputs, dtype=float)
-        if U.ndim == 2:
-            U = U[:, :, None]
-        if U.ndim != 3 or U.shape[1] != self.m:
-            raise InputError(f"plant: inputs must have shape (T, {self.m}, k), got {np.shape(inputs)}")
-        return U
+        return input_columns(inputs, self.m, "plant")
 
     # -- the linear one-period map --------------------------------------------------------
     def period_map(self, z: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:

@@ -105,7 +105,7 @@ from ..fem.corotational import (
 )
 from ..fem.types import MechanicalModel
 from ..linsolve import Factor, factorize
-from ..model.plant import DEFAULT_RHO_INF, generalized_alpha_parameters
+from ..model.plant import DEFAULT_RHO_INF, as_columns, generalized_alpha_parameters, input_columns, sampled_states
 
 #: Default substeps per control period of the nonlinear plant (module notes of
 #: :mod:`softtrack_cli.model.plant` for the linear plant's 20). Measured on the trunk
@@ -292,15 +292,6 @@ def _rotate(x: np.ndarray, Q: np.ndarray, transpose: bool = False) -> np.ndarray
     return np.einsum(spec, Q, X).reshape(x.shape)
 
 
-def _columns(X, rows: int, name: str) -> np.ndarray:
-    X = np.asarray(X, dtype=float)
-    if X.ndim == 1:
-        X = X[:, None]
-    if X.ndim != 2 or X.shape[0] != rows:
-        raise InputError(f"{name} must have shape ({rows},) or ({rows}, k), got {np.shape(X)}")
-    return X
-
-
 class _Matrix:
     """One factorised iteration matrix ``S``, the stiffness ``K̃`` and damping ``D̃`` it was
     built from (``S = (1−α_m) M + (1−α_f)γΔt D̃ + (1−α_f)βΔt² K̃``), the state ``u`` and the
@@ -449,7 +440,7 @@ class CorotationalStepper:
 
         ``a = −M⁻¹ r`` with the residual of (64) at ``(u0 + q, v)`` (zero for the rest state).
         """
-        X = _columns(x0, self.nx, "x0")
+        X = as_columns(x0, self.nx, "x0")
         n, k = self.n, X.shape[1]
         if not np.any(X):
             return self.rest_state(k)
@@ -507,7 +498,7 @@ class CorotationalStepper:
         NewtonFailure
             A substep did not converge (module notes).
         """
-        W = _columns(W, self.m, "W")
+        W = as_columns(W, self.m, "W")
         k = state.k
         if W.shape[1] != k:
             if W.shape[1] != 1:
@@ -796,26 +787,11 @@ class CorotationalStepper:
 
     # -- trajectories ---------------------------------------------------------------------
     def _check_inputs(self, inputs: np.ndarray) -> np.ndarray:
-        U = np.asarray(inputs, dtype=float)
-        if U.ndim == 2:
-            U = U[:, :, None]
-        if U.ndim != 3 or U.shape[1] != self.m:
-            raise InputError(f"nonlinear plant: inputs must have shape (T, {self.m}, k), got {np.shape(inputs)}")
-        return U
+        return input_columns(inputs, self.m, "nonlinear plant")
 
     def iterate(self, x0: np.ndarray, inputs: np.ndarray) -> Iterator[np.ndarray]:
         """Yield the sampled states ``x_0 … x_T`` (2n, k) one period at a time."""
-        U = self._check_inputs(inputs)
-        X0 = _columns(x0, self.nx, "x0")
-        if X0.shape[1] == 1 and U.shape[2] > 1:
-            X0 = np.repeat(X0, U.shape[2], axis=1)
-        if X0.shape[1] != U.shape[2]:
-            raise InputError(f"nonlinear plant: x0 has {X0.shape[1]} columns, inputs have {U.shape[2]}")
-        state = self.initial_state(X0)
-        yield self.sample(state)
-        for t in range(U.shape[0]):
-            state = self.step(state, U[t])
-            yield self.sample(state)
+        return sampled_states(self, x0, inputs, "nonlinear plant")
 
     def simulate(self, x0: np.ndarray, inputs: np.ndarray,
                  progress: Callable[[str, float], None] | None = None) -> np.ndarray:
