@@ -15,10 +15,19 @@ the artifact folder consistent whatever happens to the parent:
 SIGTERM is handled as SIGINT is: :func:`terminate_like_interrupt` makes it raise
 :class:`~softtrack_cli.errors.Terminated` in the main thread, so the running stage unwinds,
 its temporary files are removed, and the command exits with 143 and a message.
+
+**A stop signal is never lost.** Python runs a signal's handler between two bytecodes of the
+main thread, which may be inside a finaliser or a weakref callback run by the garbage
+collector; an exception raised there cannot propagate: Python prints it as "Exception
+ignored in …" with a traceback and goes on as if no signal had come. While a handler of this
+module is installed, :func:`_redeliver_swallowed` (``sys.unraisablehook``) recognises such a
+swallowed stop, prints nothing and sends the same signal again, so that its handler runs
+once the callback is over.
 """
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import os
 import signal
@@ -78,8 +87,46 @@ def die_with_parent(parent_pid: int) -> None:
         os._exit(128 + signal.SIGKILL)
 
 
+#: Attribute that marks an exception raised by a stop-signal handler of this module.
+_SIGNAL_MARK = "softtrack_stop_signal"
+
+
+def _marked(exc: BaseException, signum: int) -> BaseException:
+    setattr(exc, _SIGNAL_MARK, int(signum))
+    return exc
+
+
+def _redeliver_swallowed(unraisable) -> None:
+    """``sys.unraisablehook``: a stop raised where it could not propagate is raised again.
+
+    ``unraisable.exc_value`` marked by :func:`_marked` was raised by a handler of this module
+    inside a finaliser or a callback (see the module's docstring): the same signal is sent to
+    this process again, its handler runs at the next bytecode. Anything else goes to the hook
+    that was there before.
+    """
+    signum = getattr(unraisable.exc_value, _SIGNAL_MARK, 0)
+    if not signum:
+        _previous_unraisablehook(unraisable)
+        return
+    global _raised
+    _raised = False  # the worker's handler may raise again
+    # From another thread: raised here, the handler would run at once, inside this hook, and
+    # be swallowed again; sent from a thread, it runs in the main thread once this returns.
+    _thread.start_new_thread(os.kill, (os.getpid(), signum))
+
+
+_previous_unraisablehook = sys.unraisablehook
+
+
+def _install_redelivery() -> None:
+    global _previous_unraisablehook
+    if sys.unraisablehook is not _redeliver_swallowed:
+        _previous_unraisablehook = sys.unraisablehook
+        sys.unraisablehook = _redeliver_swallowed
+
+
 def _raise_terminated(signum: int, frame) -> None:
-    raise Terminated(signum)
+    raise _marked(Terminated(signum), signum)
 
 
 @contextlib.contextmanager
@@ -89,6 +136,7 @@ def terminate_like_interrupt() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    _install_redelivery()
     previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         yield
@@ -104,21 +152,25 @@ def terminate_like_interrupt() -> Iterator[None]:
 _stop_signal = 0
 #: True while the worker runs a stage (a stop signal then interrupts it).
 _in_stage = False
+#: True once the running stage has been interrupted (a second signal does not interrupt its
+#: clean-up); reset when that interruption was swallowed by a callback.
+_raised = False
 
 
 def _worker_signal(signum: int, frame) -> None:
     """SIGINT or SIGTERM in a worker: interrupt the running stage once; when idle, remember
     it so that no stage starts after it."""
-    global _stop_signal
-    first = _stop_signal == 0
+    global _stop_signal, _raised
     _stop_signal = _stop_signal or signum
-    if _in_stage and first:
-        raise KeyboardInterrupt
+    if _in_stage and not _raised:
+        _raised = True
+        raise _marked(KeyboardInterrupt(), signum)
 
 
 def init_worker(parent_pid: int) -> None:
     """Initializer of a worker process: die with the parent, stop on SIGINT or SIGTERM."""
     die_with_parent(parent_pid)
+    _install_redelivery()
     signal.signal(signal.SIGINT, _worker_signal)
     signal.signal(signal.SIGTERM, _worker_signal)
 
@@ -131,10 +183,10 @@ def stop_signal() -> int:
 @contextlib.contextmanager
 def stage_running() -> Iterator[None]:
     """Mark the worker as running a stage: a stop signal now raises KeyboardInterrupt."""
-    global _in_stage
+    global _in_stage, _raised
     if _stop_signal:
         raise KeyboardInterrupt
-    _in_stage = True
+    _in_stage, _raised = True, False
     try:
         yield
     finally:
