@@ -129,19 +129,30 @@ def _raise_terminated(signum: int, frame) -> None:
     raise _marked(Terminated(signum), signum)
 
 
+def _raise_interrupt(signum: int, frame) -> None:
+    """Python's own Ctrl-C, marked so that a swallowed one is sent again."""
+    raise _marked(KeyboardInterrupt(), signum)
+
+
 @contextlib.contextmanager
 def terminate_like_interrupt() -> Iterator[None]:
-    """While inside, SIGTERM raises :class:`Terminated` in the main thread (from the main
-    thread only; elsewhere a no-op)."""
+    """While inside, SIGTERM raises :class:`Terminated` in the main thread, SIGINT raises
+    ``KeyboardInterrupt`` as Python's default does, and neither is lost in a callback (from
+    the main thread only; elsewhere a no-op)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     _install_redelivery()
     previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    previous_int = signal.getsignal(signal.SIGINT)
+    if previous_int is signal.default_int_handler:  # an ignored SIGINT stays ignored
+        signal.signal(signal.SIGINT, _raise_interrupt)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if previous_int is signal.default_int_handler:
+            signal.signal(signal.SIGINT, previous_int)
 
 
 # --------------------------------------------------------------------------------------

@@ -41,8 +41,8 @@ def _run(body: str, signum: int) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
 
 
-@pytest.mark.parametrize("signum", [15])
-def test_sigterm_inside_a_callback_still_terminates_the_command(signum):
+def test_sigterm_inside_a_callback_still_terminates_the_command():
+    signum = 15
     proc = _run("""
         from softtrack_cli.errors import Terminated
         from softtrack_cli.processes import terminate_like_interrupt
@@ -54,6 +54,20 @@ def test_sigterm_inside_a_callback_still_terminates_the_command(signum):
                 print("terminated", exc.signum)
         """, signum)
     assert proc.stdout.split() == ["terminated", str(signum)], proc.stdout + proc.stderr
+    assert proc.stderr == ""
+
+
+def test_ctrl_c_inside_a_callback_still_interrupts_the_command():
+    proc = _run("""
+        from softtrack_cli.processes import terminate_like_interrupt
+        with terminate_like_interrupt():
+            try:
+                collect_with_a_signal_inside()
+                print("lost")
+            except KeyboardInterrupt:
+                print("interrupted")
+        """, 2)
+    assert proc.stdout.split() == ["interrupted"], proc.stdout + proc.stderr
     assert proc.stderr == ""
 
 
