@@ -74,7 +74,9 @@ Statics. The body is at rest where ``r(u) = f(u) − H(u)ᵀ λ − f_g = 0``;
 (quadratic convergence) and load continuation when a full step fails.
 
 Everything here is vectorised over elements (and over ``k`` columns of displacements at
-once): no Python loop runs over elements or nodes.
+once): no Python loop runs over elements or nodes. Every cell's ``∇u`` is one sparse
+product with the gradient operator ``B`` (9 P, n), built once; the nodal forces are one
+product with ``Bᵀ``; an element's tangent is one batched product that sums over its cells.
 """
 
 from __future__ import annotations
@@ -326,12 +328,11 @@ class CorotationalElasticity:
         The volume each cell stands for (its quadrature weight).
     lam, mu : (P,) float, Pa
         Lamé parameters of each cell's element.
-    gather : (3 n_a P, n) csr_matrix
-        Cell nodal vectors from the free DOFs, ordered (node a, axis i, cell p):
-        ``(gather @ u).reshape(n_a, 3, P)[a, i]`` is ``u`` of local node ``a``, axis ``i``
-        (fixed DOFs give zero rows).
-    scatter : (n, 3 n_a P) csr_matrix
-        ``gatherᵀ``: sums cell nodal forces (same order) into the free DOFs.
+    gradient_operator : (9 P, n) csr_matrix, 1/m
+        ``B``: ``(B @ u).reshape(3, 3, P)[i, j]`` is ``∂u_i/∂X_j`` of every cell,
+        ``Σ_a u_(a, i) g_a,j`` (fixed DOFs contribute nothing); ``Bᵀ`` applied to the
+        volume-weighted first Piola stresses ``V P`` sums the cell nodal forces ``V P g_a``
+        into the free DOFs (the internal force (62) is ``Bᵀ (V R σ)``).
     cells_per_element : int
         1 (P1) or 4 (P2).
     """
@@ -343,15 +344,14 @@ class CorotationalElasticity:
     volumes: np.ndarray
     lam: np.ndarray
     mu: np.ndarray
-    gather: sp.csr_matrix
-    scatter: sp.csr_matrix
+    gradient_operator: sp.csr_matrix
     cells_per_element: int = 1
 
     @classmethod
     def from_mesh(cls, nodes: np.ndarray, tets: np.ndarray, free_dofs: np.ndarray,
                   young_modulus: float | np.ndarray, poisson_ratio: float | np.ndarray
                   ) -> "CorotationalElasticity":
-        """Element data and the gather/scatter maps of a P1 mesh.
+        """Element data and the gradient operator of a P1 mesh.
 
         Parameters
         ----------
@@ -380,7 +380,7 @@ class CorotationalElasticity:
     @classmethod
     def from_quadratic(cls, qt, free_dofs: np.ndarray, young_modulus: float | np.ndarray,
                        poisson_ratio: float | np.ndarray) -> "CorotationalElasticity":
-        """Cell data and the gather/scatter maps of a P2 mesh (method.md §10b).
+        """Cell data and the gradient operator of a P2 mesh (method.md §10b).
 
         Parameters
         ----------
@@ -425,14 +425,19 @@ class CorotationalElasticity:
         free_dofs = np.asarray(free_dofs, dtype=np.int64)
         position = np.full(3 * n_nodes, -1, dtype=np.int64)
         position[free_dofs] = np.arange(free_dofs.size)
-        # row (a, i, p): DOF 3 cells[p, a] + i
-        dofs = (3 * cells.T[:, None, :] + np.arange(3)[None, :, None]).reshape(-1)
-        col = position[dofs]
-        keep = col >= 0
-        rows = np.flatnonzero(keep)
-        gather = sp.csr_matrix((np.ones(rows.size), (rows, col[keep])), shape=(3 * n_a * P, free_dofs.size))
-        scatter = sp.csr_matrix(gather.T)
-        out = cls(tets, free_dofs, n_nodes, grads, volumes, lam, mu, gather, scatter, per)
+        # B[(3 i + j) P + p, DOF of (cell p's node a, axis i)] = g_a,j of cell p
+        col = position[3 * cells.T[:, None, :] + np.arange(3)[None, :, None]]  # (a, i, p)
+        row = ((3 * np.arange(3)[:, None, None] + np.arange(3)[None, :, None]) * P
+               + np.arange(P)[None, None, :])  # (i, j, p)
+        rows_b = np.broadcast_to(row[None], (n_a, 3, 3, P))
+        cols_b = np.broadcast_to(col[:, :, None, :], (n_a, 3, 3, P))
+        vals_b = np.broadcast_to(grads.transpose(1, 2, 0)[:, None, :, :], (n_a, 3, 3, P))  # g[a, j, p]
+        ok = cols_b >= 0
+        grad_op = sp.csr_matrix((vals_b[ok], (rows_b[ok], cols_b[ok])), shape=(9 * P, free_dofs.size))
+        grad_op.sort_indices()
+        out = cls(tets, free_dofs, n_nodes, grads, volumes, lam, mu, grad_op, per)
+        object.__setattr__(out, "_grad_op_t", sp.csr_matrix(grad_op.T))
+        object.__setattr__(out, "_volumes9", np.tile(volumes, 9)[:, None])
         object.__setattr__(out, "_cells", cells)
         # volume-weighted node-cell incidence on the free nodes (nodal rotations)
         free_nodes = free_dofs[::3] // 3
@@ -445,10 +450,6 @@ class CorotationalElasticity:
         weight = np.asarray(incidence.sum(axis=1)).ravel()
         incidence = sp.csr_matrix(sp.diags(1.0 / weight) @ incidence)  # rows sum to 1
         object.__setattr__(out, "_incidence", incidence)
-        # component-major copies for the kernels: g[a, j] and V g[a, j], (n_a, 3, P, 1)
-        gT = np.ascontiguousarray(grads.transpose(1, 2, 0))[..., None]
-        object.__setattr__(out, "_g", gT)
-        object.__setattr__(out, "_Vg", gT * volumes[None, None, :, None])
         return out
 
     # -- sizes ----------------------------------------------------------------------------
@@ -478,32 +479,16 @@ class CorotationalElasticity:
 
     # -- kinematics -----------------------------------------------------------------------
     def _gradient_of(self, w: np.ndarray) -> np.ndarray:
-        """``Σ_a w_a ⊗ g_a`` of every cell, (3, 3, P, k), from free-DOF vectors (n, k)."""
+        """``Σ_a w_a ⊗ g_a`` of every cell, (3, 3, P, k), from free-DOF vectors (n, k): one
+        sparse product with the gradient operator."""
         k = w.shape[1]
-        n_a = self.nodes_per_element
-        we = np.asarray(self.gather @ w).reshape(n_a, 3, self.n_cells, k)
-        g = self._g
-        out = np.empty((3, 3, self.n_cells, k))
-        for i in range(3):
-            for j in range(3):
-                o = out[i, j]
-                np.multiply(we[0, i], g[0, j], out=o)
-                for a in range(1, n_a):
-                    o += we[a, i] * g[a, j]
-        return out
+        return np.asarray(self.gradient_operator @ w).reshape(3, 3, self.n_cells, k)
 
     def _nodal(self, P: np.ndarray) -> np.ndarray:
-        """Nodal forces ``V P g_a`` of every cell, summed into the free DOFs, (n, k)."""
-        Vg = self._Vg
-        n_a = self.nodes_per_element
-        f = np.empty((n_a, 3) + P.shape[2:])
-        for a in range(n_a):
-            for i in range(3):
-                o = f[a, i]
-                np.multiply(P[i, 0], Vg[a, 0], out=o)
-                o += P[i, 1] * Vg[a, 1]
-                o += P[i, 2] * Vg[a, 2]
-        return np.asarray(self.scatter @ f.reshape(3 * n_a * self.n_cells, -1))
+        """Nodal forces ``V P g_a`` of every cell, summed into the free DOFs, (n, k): the
+        transpose of the gradient operator applied to the volume-weighted ``P``."""
+        flat = P.reshape(9 * self.n_cells, -1) * self._volumes9
+        return np.asarray(self._grad_op_t @ flat)
 
     def element_state(self, u: np.ndarray) -> ElementState:
         """Deformation gradients and rotations of every element.
@@ -564,7 +549,7 @@ class CorotationalElasticity:
         U = _columns(u, self.n, "u")
         damped = v is not None and rayleigh_stiffness != 0.0
         if state is None:
-            if damped:  # one gather for both fields
+            if damped:  # one product for both fields
                 Vv = _columns(v, self.n, "v")
                 G = self._gradient_of(np.hstack([U, Vv]))
                 k = U.shape[1]
@@ -645,15 +630,39 @@ class CorotationalElasticity:
         """Element matrices of ``K_R = Σ R K_e Rᵀ``, (E, 3 n_a, 3 n_a), N/m (module notes;
         for P2 the sum over the element's cells of their rotated stiffness)."""
         _, gr = self._rotated_gradients(state, column)
-        return self._per_element(_isotropic_blocks(gr, self.gradients, self.volumes, self.lam, self.mu))
+        return self._isotropic_blocks(gr)
 
-    def _per_element(self, cell_blocks: np.ndarray) -> np.ndarray:
-        """Sum the (P, d, d) blocks of each element's cells, (E, d, d)."""
-        q = self.cells_per_element
-        if q == 1:
-            return cell_blocks
-        d = cell_blocks.shape[-1]
-        return cell_blocks.reshape(self.n_elements, q, d, d).sum(axis=1)
+    def _by_element(self, x: np.ndarray) -> np.ndarray:
+        """(P, ...) cell arrays as (E, q, ...): the cells of each element together."""
+        return x.reshape((self.n_elements, self.cells_per_element) + x.shape[1:])
+
+    def _isotropic_blocks(self, gr: np.ndarray) -> np.ndarray:
+        """``Σ_cells V (λ g'_a g'_bᵀ + μ g'_b g'_aᵀ + μ (g_a·g_b) I)`` of every element,
+        (E, 3 n_a, 3 n_a), local DOF ``3 a + i``, from the rotated gradients ``g' = R g``
+        (P, n_a, 3).
+
+        Each term is one batched product that contracts the element's cells: with ``G'`` the
+        (q, 3 n_a) rows of its cells' ``g'``, the first is ``G'ᵀ diag(λV) G'``; the second the
+        same product with ``μV``, its two axis indices swapped; the third ``Gᵀ diag(μV) G`` of
+        the (3 q, n_a) rest gradients on each axis diagonal.
+        """
+        E, q, n_a = self.n_elements, self.cells_per_element, self.nodes_per_element
+        d = 3 * n_a
+        Gr = self._by_element(gr.reshape(-1, d))  # (E, q, d)
+        GrT = np.swapaxes(Gr, 1, 2)
+        lamV = self._by_element(self.lam * self.volumes)[:, :, None]
+        muV = self._by_element(self.mu * self.volumes)[:, :, None]
+        blk = np.matmul(GrT, Gr * lamV)
+        swapped = np.matmul(GrT, Gr * muV).reshape(E, n_a, 3, n_a, 3)
+        blk += swapped.transpose(0, 1, 4, 3, 2).reshape(E, d, d)  # [a, i, b, j] ← [a, j, b, i]
+        g = self._by_element(self.gradients)  # (E, q, n_a, 3)
+        G = g.transpose(0, 2, 1, 3).reshape(E, n_a, 3 * q)  # [a, (q, k)]
+        Gw = (g * muV[:, :, :, None]).transpose(0, 1, 3, 2).reshape(E, 3 * q, n_a)  # [(q, k), b]
+        dot = np.matmul(G, Gw)  # (E, n_a, n_a): Σ_q μV g_a·g_b
+        view = blk.reshape(E, n_a, 3, n_a, 3)
+        for i in range(3):
+            view[:, :, i, :, i] += dot
+        return blk
 
     def rotated_stiffness(self, u: np.ndarray, state: ElementState | None = None, column: int = 0
                           ) -> sp.csr_matrix:
@@ -673,7 +682,7 @@ class CorotationalElasticity:
         and ``C:sym([ω]× S) = μ ([ω]× S − S [ω]×)`` (``tr([ω]× S) = 0``).
         """
         R, gr = self._rotated_gradients(state, column)
-        P, d = self.n_cells, 3 * self.nodes_per_element
+        d = 3 * self.nodes_per_element
         g, V, lam, mu = self.gradients, self.volumes, self.lam, self.mu
         F = np.moveaxis(state.F[:, :, :, column], 2, 0)
         S = np.matmul(np.transpose(R, (0, 2, 1)), F)
@@ -688,9 +697,12 @@ class CorotationalElasticity:
             - mu[:, None, None, None] * np.matmul(S[:, None], gx)  # (P, n_a, 3, 3)
         B = np.matmul(Ainv[:, None], np.matmul(gx, np.transpose(R, (0, 2, 1))[:, None]))  # A⁻¹[g_b]×Rᵀ
         RY = np.matmul(R[:, None], Y) * V[:, None, None, None]  # V R Y_a
-        geo = np.matmul(RY[:, :, None], B[:, None, :])  # (P, n_a, n_a, 3, 3)
-        rotated = self._per_element(_isotropic_blocks(gr, g, V, lam, mu))
-        blocks = rotated + self._per_element(geo.transpose(0, 1, 3, 2, 4).reshape(P, d, d))
+        # Σ_cells (V R Y_a)(A⁻¹[g_b]×Rᵀ) of each element: one product over (cell, k)
+        E, q = self.n_elements, self.cells_per_element
+        left = self._by_element(RY).transpose(0, 2, 3, 1, 4).reshape(E, d, 3 * q)  # [(a, i), (q, k)]
+        right = self._by_element(B).transpose(0, 1, 3, 2, 4).reshape(E, 3 * q, d)  # [(q, k), (b, j)]
+        rotated = self._isotropic_blocks(gr)
+        blocks = rotated + np.matmul(left, right)
         return (blocks, rotated) if with_rotated else blocks
 
     def tangent(self, u: np.ndarray, state: ElementState | None = None, column: int = 0) -> sp.csr_matrix:
@@ -716,16 +728,6 @@ def _skew(w: np.ndarray) -> np.ndarray:
     S[..., 1, 0], S[..., 1, 2] = w[..., 2], -w[..., 0]
     S[..., 2, 0], S[..., 2, 1] = -w[..., 1], w[..., 0]
     return S
-
-
-def _isotropic_blocks(gr: np.ndarray, g: np.ndarray, V: np.ndarray, lam: np.ndarray, mu: np.ndarray) -> np.ndarray:
-    """Cell stiffness ``V (λ g'_a g'_bᵀ + μ g'_b g'_aᵀ + μ (g_a·g_b) I)``, (P, 3 n_a, 3 n_a)."""
-    E, n_a = g.shape[0], g.shape[1]
-    outer = gr[:, :, None, :, None] * gr[:, None, :, None, :]  # [e, a, b, i, j] = g'_ai g'_bj
-    dot = np.einsum("eak,ebk->eab", g, g)
-    blk = (lam * V)[:, None, None, None, None] * outer + (mu * V)[:, None, None, None, None] * np.swapaxes(outer, 3, 4)
-    blk += ((mu * V)[:, None, None] * dot)[:, :, :, None, None] * np.eye(3)
-    return blk.transpose(0, 1, 3, 2, 4).reshape(E, 3 * n_a, 3 * n_a)
 
 
 @dataclass(frozen=True, eq=False)
