@@ -153,7 +153,8 @@ def test_a_vertex_on_a_model_from_files_is_refused(tmp_path):
 def test_the_vertex_that_fails_is_the_one_reported(tmp_path, capsys):
     """A damping box of ±90 % on the beam: at ζ −90 % the design's loop is unstable (its ρ above
     1), at ζ +90 % stable. The verdict names exactly that vertex, its ρ and margin, and the
-    command exits as a not-certified design does (1)."""
+    command exits as a not-certified design does (1). The design search is given the same two
+    vertex plants, and this design is unstable on the first there too."""
     config = beam_config(tmp_path, **{"material.uncertainty": {"damping_ratio": 0.9}, "reduce.order": 8,
                                       "reduce.candidate_orders": None, "reduce.table_orders": [8],
                                       "reduce.table_methods": ["irka"]})  # the order `auto` picks, no table
@@ -202,3 +203,16 @@ def test_the_vertex_that_fails_is_the_one_reported(tmp_path, capsys):
     etas = [v["eta"] for v in bound["material_box"]["vertices"].values()]
     assert bound["eta"] == max(etas + [bound["material_box"]["nominal"]["eta"]])
     assert record["iss"]["eta"] == bound["eta"]
+    # the design search judges its candidates on the same vertices: the plants it is given
+    # include both, and on the unstable one this very design is unstable there too (the same
+    # exact modal plant, so the same radius to rounding)
+    from softtrack_cli.lmi.fullorder import modal_spectral_radius
+    from softtrack_cli.stages.tune_stage import problem_for
+
+    problem, _, _ = problem_for(config, out)
+    others = dict(problem.others)
+    assert {"zeta-90", "zeta+90"} <= set(others)
+    searched = modal_spectral_radius(design, others["zeta-90"]).spectral_radius
+    assert searched > 1
+    assert abs(searched - rho) <= 1e-9 * rho
+    assert modal_spectral_radius(design, others["zeta+90"]).spectral_radius < 1
