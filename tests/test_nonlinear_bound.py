@@ -271,8 +271,7 @@ def test_a_newton_failure_is_located_exits_3_and_writes_nothing(beam, tmp_path, 
     third period: exit 3 with the key, the trajectory and the time; no bound.h5."""
     import shutil
 
-    from softtrack_cli.simulate import nonlinear_plant
-    from softtrack_cli.simulate.nonlinear_plant import NewtonFailure
+    from test_nonlinear_simulate import newton_fails_in_the_third_step
 
     _, out = beam
     work = tmp_path / "out"
@@ -281,16 +280,7 @@ def test_a_newton_failure_is_located_exits_3_and_writes_nothing(beam, tmp_path, 
         (work / name).unlink(missing_ok=True)
     cfg = tmp_path / "beam.yaml"
     cfg.write_text(yaml.safe_dump(beam_data(plant="nonlinear", workers=0), sort_keys=False))
-    step = nonlinear_plant.CorotationalStepper.step
-    calls = {"n": 0}
-
-    def failing(self, state, inputs):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise NewtonFailure(state.t, 0.25, 7, 1, "nodes [1, 2, 3, 4], det F = 0.01, largest strain 0.9")
-        return step(self, state, inputs)
-
-    monkeypatch.setattr(nonlinear_plant.CorotationalStepper, "step", failing)
+    newton_fails_in_the_third_step(monkeypatch, column=1)
     with pytest.raises(SystemExit) as info:
         main(["bound", str(cfg), "--out", str(work), "--force"])
     err = capsys.readouterr().err

@@ -178,6 +178,25 @@ def test_nonlinear_substeps_need_the_nonlinear_plant(tmp_path, capsys):
     assert "nonlinear_substeps" in capsys.readouterr().err
 
 
+def newton_fails_in_the_third_step(monkeypatch, column: int) -> None:
+    """Make the corotational stepper's third call raise its own :class:`NewtonFailure`
+    (at that step's time, residual 0.25, element 7, the given column); the calls before it
+    step as usual."""
+    from softtrack_cli.simulate import nonlinear_plant
+    from softtrack_cli.simulate.nonlinear_plant import NewtonFailure
+
+    step = nonlinear_plant.CorotationalStepper.step
+    calls = {"n": 0}
+
+    def failing(self, state, inputs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise NewtonFailure(state.t, 0.25, 7, column, "nodes [1, 2, 3, 4], det F = 0.01, largest strain 0.9")
+        return step(self, state, inputs)
+
+    monkeypatch.setattr(nonlinear_plant.CorotationalStepper, "step", failing)
+
+
 @pytest.mark.slow  # the beam pipeline with the nonlinear plant, about 30 s
 def test_a_newton_failure_names_the_scenario_and_time_and_writes_nothing(run, tmp_path, monkeypatch, capsys):
     """The stepper's own failure (tests/test_corotational.py provokes a real one) raised in the
@@ -185,25 +204,13 @@ def test_a_newton_failure_names_the_scenario_and_time_and_writes_nothing(run, tm
     residual (exit 3), and the previous simulation.h5 is left as it was."""
     import shutil
 
-    from softtrack_cli.simulate import nonlinear_plant
-    from softtrack_cli.simulate.nonlinear_plant import NewtonFailure
-
     _, _, _, out = run
     work = tmp_path / "out"
     shutil.copytree(out, work)
     config = tmp_path / "beam.yaml"
     config.write_text(yaml.safe_dump(beam_config(), sort_keys=False))
     before = (work / "simulation.h5").read_bytes()
-    step = nonlinear_plant.CorotationalStepper.step
-    calls = {"n": 0}
-
-    def failing(self, state, inputs):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise NewtonFailure(state.t, 0.25, 7, 0, "nodes [1, 2, 3, 4], det F = 0.01, largest strain 0.9")
-        return step(self, state, inputs)
-
-    monkeypatch.setattr(nonlinear_plant.CorotationalStepper, "step", failing)
+    newton_fails_in_the_third_step(monkeypatch, column=0)
     with pytest.raises(SystemExit) as info:
         main(["simulate", str(config), "--out", str(work), "--force"])
     err = capsys.readouterr().err
