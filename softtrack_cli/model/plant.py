@@ -160,6 +160,22 @@ def generalized_alpha_parameters(rho_inf: float) -> tuple[float, float, float, f
     return alpha_m, alpha_f, gamma, beta
 
 
+def control_period(h: float, substeps: int) -> tuple[float, int]:
+    """The control period and its number of substeps, checked: ``(h, substeps)`` as a float
+    (s, > 0) and an int (≥ 1).
+
+    Raises
+    ------
+    ParameterError
+        ``h`` not a positive finite number, or ``substeps`` not an integer ≥ 1.
+    """
+    if not (np.isfinite(h) and h > 0):
+        raise ParameterError("h", f"the control period must be positive, got {h!r}")
+    if isinstance(substeps, bool) or int(substeps) != substeps or substeps < 1:
+        raise ParameterError("substeps", f"must be an integer ≥ 1, got {substeps!r}")
+    return float(h), int(substeps)
+
+
 @dataclass(frozen=True, eq=False)
 class PlantState:
     """Internal state of :class:`AccuratePlant` for ``k`` trajectories (columns).
@@ -479,12 +495,7 @@ class AccuratePlant:
             raise InputError(f"accurate plant: H has {H.shape[1]} columns, M has {n} rows")
         self._H = H
         self._Ht = sp.csr_matrix(H.T)
-        if not (np.isfinite(h) and h > 0):
-            raise ParameterError("h", f"the control period must be positive, got {h!r}")
-        if isinstance(substeps, bool) or int(substeps) != substeps or substeps < 1:
-            raise ParameterError("substeps", f"must be an integer ≥ 1, got {substeps!r}")
-        self.h = float(h)
-        self.substeps = int(substeps)
+        self.h, self.substeps = control_period(h, substeps)
         self.rho_inf = float(rho_inf)
         self.alpha_m, self.alpha_f, self.gamma, self.beta = generalized_alpha_parameters(rho_inf)
         self.dt = self.h / self.substeps

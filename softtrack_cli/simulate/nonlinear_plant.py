@@ -105,7 +105,8 @@ from ..fem.corotational import (
 )
 from ..fem.types import MechanicalModel
 from ..linsolve import Factor, factorize
-from ..model.plant import DEFAULT_RHO_INF, as_columns, generalized_alpha_parameters, input_columns, sampled_states
+from ..model.plant import (DEFAULT_RHO_INF, as_columns, control_period, generalized_alpha_parameters, input_columns,
+                           sampled_states)
 
 #: Default substeps per control period of the nonlinear plant (module notes of
 #: :mod:`softtrack_cli.model.plant` for the linear plant's 20). Measured on the trunk
@@ -344,12 +345,7 @@ class CorotationalStepper:
         self.M = sp.csr_matrix(M, dtype=float)
         if self.M.shape != (n, n):
             raise InputError(f"nonlinear plant: M has shape {self.M.shape}, the body has n = {n} DOFs")
-        if not (np.isfinite(h) and h > 0):
-            raise ParameterError("h", f"the control period must be positive, got {h!r}")
-        if isinstance(substeps, bool) or int(substeps) != substeps or substeps < 1:
-            raise ParameterError("substeps", f"must be an integer ≥ 1, got {substeps!r}")
-        self.h = float(h)
-        self.substeps = int(substeps)
+        self.h, self.substeps = control_period(h, substeps)
         self.rho_inf = float(rho_inf)
         self.alpha_m, self.alpha_f, self.gamma, self.beta = generalized_alpha_parameters(rho_inf)
         self.dt = self.h / self.substeps
