@@ -96,6 +96,17 @@ class LoopMatrices:
     p_t: int
 
 
+def _uncertainty_directions(B_r: np.ndarray, uncertainty: str) -> np.ndarray:
+    """The columns of ``B_ε`` in the reduced state, (r, r − m) or (r, r): the orthonormal
+    complement of ``B_r`` (``"complement"``, the modelling error where the input cannot
+    cancel it) or every direction (``"full"``)."""
+    if uncertainty == "complement":
+        return orthonormal_complement(B_r)
+    if uncertainty == "full":
+        return np.eye(B_r.shape[0])
+    raise InputError(f"uncertainty must be 'complement' or 'full', got {uncertainty!r}")
+
+
 def loop_matrices(A_r: np.ndarray, B_r: np.ndarray, C_t: np.ndarray, ref: ReferenceModel, *,
                   uncertainty: str = "complement", feedforward: np.ndarray | None = None,
                   q_d: int = 0) -> LoopMatrices:
@@ -131,12 +142,7 @@ def loop_matrices(A_r: np.ndarray, B_r: np.ndarray, C_t: np.ndarray, ref: Refere
     B_bar = np.vstack([B_r, Z((r + p_t, m))])
     top = -Bs if feedforward is None else B_r @ feedforward - Bs
     B_s = np.vstack([top, Bs, Z((p_t, ms))])
-    if uncertainty == "complement":
-        Be = orthonormal_complement(B_r)
-    elif uncertainty == "full":
-        Be = np.eye(r)
-    else:
-        raise InputError(f"uncertainty must be 'complement' or 'full', got {uncertainty!r}")
+    Be = _uncertainty_directions(B_r, uncertainty)
     B_eps = np.vstack([Be, Z((r + p_t, Be.shape[1]))])
     C_tilde = np.hstack([C_t, C_t - Cs, Z((p_t, p_t))])
     N = (int(q_d) + 1) * m
@@ -170,12 +176,7 @@ def error_loop_matrices(A_r: np.ndarray, B_r: np.ndarray, C_t: np.ndarray, *,
     Z = np.zeros
     A_c = np.block([[A_r, Z((r, p_t))], [C_t, np.eye(p_t)]])
     B_bar = np.vstack([B_r, Z((p_t, m))])
-    if uncertainty == "complement":
-        Be = orthonormal_complement(B_r)
-    elif uncertainty == "full":
-        Be = np.eye(r)
-    else:
-        raise InputError(f"uncertainty must be 'complement' or 'full', got {uncertainty!r}")
+    Be = _uncertainty_directions(B_r, uncertainty)
     B_eps = np.vstack([Be, Z((p_t, Be.shape[1]))])
     C_tilde = np.hstack([C_t, Z((p_t, p_t))])
     N = (int(q_d) + 1) * m
