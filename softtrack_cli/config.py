@@ -53,6 +53,17 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
+class _NullIsNotGiven(_Section):
+    """A section where a key set to null is a key not given (its default applies)."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _null_is_not_given(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            return {k: v for k, v in data.items() if v is not None}
+        return data
+
+
 # --------------------------------------------------------------------------------------
 # mesh
 # --------------------------------------------------------------------------------------
@@ -251,7 +262,7 @@ def _in_physical_range(value: float, bounds: tuple[float, float], what: str, uni
     return value
 
 
-class MaterialUncertainty(_Section):
+class MaterialUncertainty(_NullIsNotGiven):
     """Relative bounds of an uncertain material (method.md §4b; softtrack_cli/model/uncertainty.py).
 
     Each key given is a relative bound ``δ`` in (0, 1): the parameter may be anywhere in
@@ -271,13 +282,6 @@ class MaterialUncertainty(_Section):
     density: float | None = Field(
         None, gt=0, lt=1, description="δ_ρ: the density (or total_mass) within (1 ± δ_ρ)")
 
-    @model_validator(mode="before")
-    @classmethod
-    def _null_is_not_given(cls, data: Any) -> Any:
-        if isinstance(data, dict):
-            return {k: v for k, v in data.items() if v is not None}
-        return data
-
     @model_validator(mode="after")
     def _some_bound(self) -> "MaterialUncertainty":
         if not self.bounds():
@@ -290,7 +294,7 @@ class MaterialUncertainty(_Section):
         return {k: float(v) for k, v in self.model_dump().items() if v is not None}
 
 
-class MaterialSection(_Section):
+class MaterialSection(_NullIsNotGiven):
     """Linear elastic material with Rayleigh damping ``D = a_M M + a_K K``.
 
     Damping is given either by the coefficients (SOFA's ``EulerImplicitSolver``
@@ -328,13 +332,6 @@ class MaterialSection(_Section):
     uncertainty: MaterialUncertainty | None = Field(
         None, description="relative bounds of an uncertain material, e.g. {young_modulus: 0.2, damping_ratio: 0.5}: "
         "bound and certify cover the box's vertices (method.md §4b)")
-
-    @model_validator(mode="before")
-    @classmethod
-    def _null_is_not_given(cls, data: Any) -> Any:
-        if isinstance(data, dict):
-            return {k: v for k, v in data.items() if v is not None}
-        return data
 
     @field_validator("young_modulus")
     @classmethod
