@@ -91,7 +91,7 @@ from ..errors import InputError, NumericalError
 from ..mesh.types import BodyMesh
 from .cables import attach_cable
 from .elasticity import shape_gradients
-from .types import MechanicalModel
+from .types import MechanicalModel, as_columns
 
 #: Newton's polar iteration stops when no entry of ``X`` changed by more than this in the
 #: last iteration: the iteration is quadratic, so the result is then orthogonal to rounding
@@ -502,7 +502,7 @@ class CorotationalElasticity:
         -------
         ElementState
         """
-        U = _columns(u, self.n, "u")
+        U = as_columns(u, self.n, "u")
         F = self._gradient_of(U)
         for i in range(3):
             F[i, i] += 1.0
@@ -546,11 +546,11 @@ class CorotationalElasticity:
             (``R_d`` the damping rotations).
         state : ElementState
         """
-        U = _columns(u, self.n, "u")
+        U = as_columns(u, self.n, "u")
         damped = v is not None and rayleigh_stiffness != 0.0
         if state is None:
             if damped:  # one product for both fields
-                Vv = _columns(v, self.n, "v")
+                Vv = as_columns(v, self.n, "v")
                 G = self._gradient_of(np.hstack([U, Vv]))
                 k = U.shape[1]
                 F, Gv = G[:, :, :, :k], G[:, :, :, k:]
@@ -562,7 +562,7 @@ class CorotationalElasticity:
                 state = self.element_state(U)
                 Gv = None
         else:
-            Gv = self._gradient_of(_columns(v, self.n, "v")) if damped else None
+            Gv = self._gradient_of(as_columns(v, self.n, "v")) if damped else None
         R = state.R
         eps = _sym_minus_identity(_mm(R, state.F, transpose_a=True))
         if damped and damping_rotations is None:  # one pass: R σ(ε + a_K sym(Rᵀ∇v))
@@ -580,7 +580,7 @@ class CorotationalElasticity:
 
     def energy(self, u: np.ndarray, state: ElementState | None = None) -> np.ndarray:
         """Strain energy ``W`` (62) per column, (k,), J."""
-        U = _columns(u, self.n, "u")
+        U = as_columns(u, self.n, "u")
         if state is None:
             state = self.element_state(U)
         eps = _sym_minus_identity(_mm(state.R, state.F, transpose_a=True))
@@ -591,7 +591,7 @@ class CorotationalElasticity:
     def rotated_damping_force(self, v: np.ndarray, state: ElementState) -> np.ndarray:
         """``K_R(u) v`` (N per s of ``a_K``), (n, k), at the element state of ``u``."""
         R = state.R
-        Sv = _sym(_mm(R, self._gradient_of(_columns(v, self.n, "v")), transpose_a=True))
+        Sv = _sym(_mm(R, self._gradient_of(as_columns(v, self.n, "v")), transpose_a=True))
         return self._nodal(_mm(R, self._stress(Sv)))
 
     def nodal_rotations(self, R: np.ndarray) -> np.ndarray:
@@ -767,15 +767,6 @@ class _ElementPattern:
         return out
 
 
-def _columns(x: np.ndarray, rows: int, name: str) -> np.ndarray:
-    x = np.asarray(x, dtype=float)
-    if x.ndim == 1:
-        x = x[:, None]
-    if x.ndim != 2 or x.shape[0] != rows:
-        raise InputError(f"{name} must have shape ({rows},) or ({rows}, k), got {np.shape(x)}")
-    return x
-
-
 # ----------------------------------------------------------------------------------------
 # Cables with their geometry
 # ----------------------------------------------------------------------------------------
@@ -859,7 +850,7 @@ class CableGeometry:
 
     def _segments(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Segment vectors (s, 3, k) and lengths (s, k)."""
-        U = _columns(u, self.segment_map.shape[1], "u")
+        U = as_columns(u, self.segment_map.shape[1], "u")
         d = self.rest_segments[:, :, None] + np.asarray(self.segment_map @ U).reshape(-1, 3, U.shape[1])
         return d, np.linalg.norm(d, axis=1)
 
@@ -901,7 +892,7 @@ class CableGeometry:
         """
         d, L = self._segments(u)
         self._check_segments(L)
-        lam = _columns(tension, self.m, "tension")
+        lam = as_columns(tension, self.m, "tension")
         if lam.shape[1] != L.shape[1]:
             lam = np.broadcast_to(lam, (self.m, L.shape[1]))
         # segment s of cable i: −λ_i t_s on d_s's map
@@ -1106,7 +1097,7 @@ class CorotationalBody:
 
     def base_outputs(self, u: np.ndarray) -> np.ndarray:
         """Marker displacements from rest and cable shortenings ``δ(u)``, (p_base, k), m."""
-        U = _columns(u, self.n, "u")
+        U = as_columns(u, self.n, "u")
         return np.vstack([np.asarray(self.marker_rows @ U), self.cables.shortening(U)])
 
     def base_output_jacobian(self, u: np.ndarray) -> sp.csr_matrix:

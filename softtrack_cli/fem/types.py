@@ -1,4 +1,5 @@
-"""Domain objects of stage ``assemble`` (method.md §2)."""
+"""Domain objects of stage ``assemble`` (method.md §2), and the column stacks their users
+pass: ``k`` states or loads side by side, a ``(rows,)`` vector being one column."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+
+from ..errors import InputError
 
 
 class TensionLimits:
@@ -103,3 +106,19 @@ class MechanicalModel:
     def m(self) -> int:
         """Number of cables (inputs)."""
         return self.H.shape[0]
+
+
+def as_columns(X: np.ndarray, rows: int, name: str) -> np.ndarray:
+    """``X`` as ``(rows, k)`` columns (a ``(rows,)`` vector is one column).
+
+    Raises
+    ------
+    InputError
+        Another shape.
+    """
+    X = np.asarray(X, dtype=float)
+    if X.ndim == 1:
+        X = X[:, None]
+    if X.ndim != 2 or X.shape[0] != rows:
+        raise InputError(f"{name} must have shape ({rows},) or ({rows}, k), got {np.shape(X)}")
+    return X

@@ -97,6 +97,7 @@ import scipy.sparse.linalg as spla
 # defaults the config shares, each with its reason: softtrack_cli/defaults.py
 from ..defaults import DEFAULT_RHO_INF, DEFAULT_SUBSTEPS
 from ..errors import InputError, ParameterError
+from ..fem.types import as_columns
 from ..linsolve import Factor, factorize
 
 #: Relative symmetry tolerance for M, D, K (they must be symmetric for the SPD factorisation
@@ -279,22 +280,6 @@ class ImpulsePrefix:
     def m(self) -> int:
         """Inputs (columns)."""
         return self.markov.shape[2]
-
-
-def as_columns(X: np.ndarray, rows: int, name: str) -> np.ndarray:
-    """``X`` as ``(rows, k)`` columns (a ``(rows,)`` vector is one column).
-
-    Raises
-    ------
-    InputError
-        Another shape.
-    """
-    X = np.asarray(X, dtype=float)
-    if X.ndim == 1:
-        X = X[:, None]
-    if X.ndim != 2 or X.shape[0] != rows:
-        raise InputError(f"{name} must have shape ({rows},) or ({rows}, k), got {np.shape(X)}")
-    return X
 
 
 def input_columns(inputs: np.ndarray, m: int, what: str) -> np.ndarray:

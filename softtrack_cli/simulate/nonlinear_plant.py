@@ -103,10 +103,9 @@ from ..fem.corotational import (
     output_combinations,
     solve_equilibrium,
 )
-from ..fem.types import MechanicalModel
+from ..fem.types import MechanicalModel, as_columns
 from ..linsolve import Factor, factorize
-from ..model.plant import (DEFAULT_RHO_INF, as_columns, control_period, generalized_alpha_parameters, input_columns,
-                           sampled_states)
+from ..model.plant import DEFAULT_RHO_INF, control_period, generalized_alpha_parameters, input_columns, sampled_states
 
 #: Default substeps per control period of the nonlinear plant (module notes of
 #: :mod:`softtrack_cli.model.plant` for the linear plant's 20). Measured on the trunk
