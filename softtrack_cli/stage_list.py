@@ -41,7 +41,8 @@ REGISTRY: tuple[StageSpec, ...] = (
     StageSpec("mesh", "mesh_stage", "mesh.h5",
               'Tetrahedral mesh of the body, with fixed nodes, cables and output markers.'),
     StageSpec("assemble", "assemble_stage", "model.h5",
-              'Linear FEM model (M, K, D, cables H, outputs C) and its sparse implicit-Euler descriptor form.'),
+              'Linear FEM model (M, K, D, cables H, outputs C) at the control period h; the sparse '
+              'implicit-Euler descriptor form is built from it.'),
     StageSpec("reduce", "reduce_stage", "reduced.h5",
               'Model-order reduction of the large model, with the H2-error table (Table I analogue).'),
     StageSpec("bound", "bound_stage", "bound.h5",
