@@ -141,15 +141,6 @@ def _stage_in_process(stage: str, config: str, out: str, force: bool, quiet: boo
     return _StageRun(str(path), stdout.getvalue(), stderr.getvalue())
 
 
-def _stop_workers(pool: Any) -> None:
-    """Ask every worker of ``pool`` to stop its stage (they unwind as on Ctrl-C: their
-    temporary files are removed); a worker that has ended already is skipped."""
-    for process in list(getattr(pool, "_processes", {}).values()):
-        with contextlib.suppress(OSError, ValueError, AttributeError):
-            if process.is_alive():
-                os.kill(process.pid, signal.SIGTERM)
-
-
 def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: bool, reporter: Any,
                   jobs: int) -> tuple[list[Path], StageFailed | None]:
     """:func:`run_pipeline` with up to ``jobs`` stages at once (each in a fresh process).
@@ -163,7 +154,7 @@ def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: b
     from concurrent.futures.process import BrokenProcessPool
 
     from .errors import ResourceError
-    from .processes import init_worker
+    from .processes import init_worker, signal_processes, worker_processes
 
     jobs = min(jobs, len(stages))
     needs = {s: {u for u in STAGES[s].upstream(cfg) if u in stages} for s in stages}
@@ -214,7 +205,8 @@ def _run_parallel(stages: list[str], cfg: Any, config: Path, out: Path, force: b
                     printed += 1
                 sys.stdout.flush()
         except BaseException:  # Ctrl-C, SIGTERM, a dead worker: stop the others before waiting for them
-            _stop_workers(pool)
+            # they unwind as on Ctrl-C: their temporary files are removed
+            signal_processes(worker_processes(pool), signal.SIGTERM)
             raise
     for s in stages[printed:]:  # after a failure: the stages that did run, still in order
         if s in results:

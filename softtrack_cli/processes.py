@@ -155,6 +155,21 @@ def terminate_like_interrupt() -> Iterator[None]:
             signal.signal(signal.SIGINT, previous_int)
 
 
+def worker_processes(pool) -> list:
+    """The worker processes of a ``ProcessPoolExecutor`` now (read before its ``shutdown``,
+    which forgets them)."""
+    return list((getattr(pool, "_processes", None) or {}).values())
+
+
+def signal_processes(processes, signum: int) -> None:
+    """Send ``signum`` to each live process of ``processes`` (SIGTERM: stop the running
+    stage cleanly; SIGKILL: end it at once); one that has ended already is skipped."""
+    for process in processes:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            if process.is_alive():
+                os.kill(process.pid, signum)
+
+
 # --------------------------------------------------------------------------------------
 # inside a worker of ``run --jobs N``
 # --------------------------------------------------------------------------------------

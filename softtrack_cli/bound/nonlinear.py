@@ -269,6 +269,7 @@ def _in_pool(spec, U, Wt, cuts, workers, results, report) -> None:
     from concurrent.futures.process import BrokenProcessPool
 
     from ..errors import ResourceError
+    from ..processes import signal_processes, worker_processes
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_init_worker, initargs=(os.getpid(), spec))
@@ -291,11 +292,6 @@ def _in_pool(spec, U, Wt, cuts, workers, results, report) -> None:
         if clean:
             pool.shutdown(wait=True)
         else:  # a failure, Ctrl-C or SIGTERM: end the workers now rather than wait for their batches
-            processes = list(getattr(pool, "_processes", {}).values())
+            processes = worker_processes(pool)
             pool.shutdown(wait=False, cancel_futures=True)
-            for process in processes:
-                try:
-                    if process.is_alive():
-                        os.kill(process.pid, signal.SIGKILL)
-                except (OSError, ValueError, AttributeError):
-                    pass
+            signal_processes(processes, signal.SIGKILL)
