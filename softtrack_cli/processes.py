@@ -101,8 +101,8 @@ def _redeliver_swallowed(unraisable) -> None:
 
     ``unraisable.exc_value`` marked by :func:`_marked` was raised by a handler of this module
     inside a finaliser or a callback (see the module's docstring): the same signal is sent to
-    this process again, its handler runs at the next bytecode. Anything else goes to the hook
-    that was there before.
+    this process again, and its handler runs in the main thread once the callback is over.
+    Anything else goes to the hook that was there before.
     """
     signum = getattr(unraisable.exc_value, _SIGNAL_MARK, 0)
     if not signum:

@@ -438,7 +438,6 @@ class CorotationalElasticity:
         out = cls(tets, free_dofs, n_nodes, grads, volumes, lam, mu, grad_op, per)
         object.__setattr__(out, "_grad_op_t", sp.csr_matrix(grad_op.T))
         object.__setattr__(out, "_volumes9", np.tile(volumes, 9)[:, None])
-        object.__setattr__(out, "_cells", cells)
         # volume-weighted node-cell incidence on the free nodes (nodal rotations)
         free_nodes = free_dofs[::3] // 3
         node_pos = np.full(n_nodes, -1, dtype=np.int64)
@@ -646,7 +645,7 @@ class CorotationalElasticity:
         same product with ``μV``, its two axis indices swapped; the third ``Gᵀ diag(μV) G`` of
         the (3 q, n_a) rest gradients on each axis diagonal.
         """
-        E, q, n_a = self.n_elements, self.cells_per_element, self.nodes_per_element
+        E, n_a = self.n_elements, self.nodes_per_element
         d = 3 * n_a
         Gr = self._by_element(gr.reshape(-1, d))  # (E, q, d)
         GrT = np.swapaxes(Gr, 1, 2)
@@ -655,14 +654,25 @@ class CorotationalElasticity:
         blk = np.matmul(GrT, Gr * lamV)
         swapped = np.matmul(GrT, Gr * muV).reshape(E, n_a, 3, n_a, 3)
         blk += swapped.transpose(0, 1, 4, 3, 2).reshape(E, d, d)  # [a, i, b, j] ← [a, j, b, i]
-        g = self._by_element(self.gradients)  # (E, q, n_a, 3)
-        G = g.transpose(0, 2, 1, 3).reshape(E, n_a, 3 * q)  # [a, (q, k)]
-        Gw = (g * muV[:, :, :, None]).transpose(0, 1, 3, 2).reshape(E, 3 * q, n_a)  # [(q, k), b]
-        dot = np.matmul(G, Gw)  # (E, n_a, n_a): Σ_q μV g_a·g_b
+        dot = self._rest_dot()
         view = blk.reshape(E, n_a, 3, n_a, 3)
         for i in range(3):
             view[:, :, i, :, i] += dot
         return blk
+
+    def _rest_dot(self) -> np.ndarray:
+        """``Σ_cells μV g_a·g_b`` of every element, (E, n_a, n_a), N/m: the rest gradients'
+        part of :meth:`_isotropic_blocks`, the same at every state (computed once)."""
+        dot = getattr(self, "_rest_dot_cache", None)
+        if dot is None:
+            E, q, n_a = self.n_elements, self.cells_per_element, self.nodes_per_element
+            muV = self._by_element(self.mu * self.volumes)[:, :, None, None]
+            g = self._by_element(self.gradients)  # (E, q, n_a, 3)
+            G = g.transpose(0, 2, 1, 3).reshape(E, n_a, 3 * q)  # [a, (q, k)]
+            Gw = (g * muV).transpose(0, 1, 3, 2).reshape(E, 3 * q, n_a)  # [(q, k), b]
+            dot = np.matmul(G, Gw)
+            object.__setattr__(self, "_rest_dot_cache", dot)
+        return dot
 
     def rotated_stiffness(self, u: np.ndarray, state: ElementState | None = None, column: int = 0
                           ) -> sp.csr_matrix:
